@@ -1,0 +1,132 @@
+"""Test helpers: intrinsics and procedurally textured images (no data files needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def make_K(
+    height: int, width: int, batch: int = 1, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    """(B, 3, 3) pinhole intrinsics, KITTI-like field of view, slightly off-centre."""
+    K = torch.tensor(
+        [
+            [0.58 * width, 0.0, 0.5 * width - 0.3],
+            [0.0, 1.92 * height, 0.5 * height + 0.2],
+            [0.0, 0.0, 1.0],
+        ],
+        dtype=dtype,
+    )
+    return K.expand(batch, 3, 3).clone()
+
+
+def smooth_texture(
+    height: int, width: int, *, seed: int = 0, octaves: int = 4, channels: int = 3
+) -> np.ndarray:
+    """(H, W, C) float32 in [0, 1]: band-limited multi-octave value noise.
+
+    Smooth enough that bilinear interpolation is accurate to ~1e-3, textured enough that
+    every pixel has a gradient (what the photometric loss needs).
+    """
+    rng = np.random.default_rng(seed)
+    image = np.zeros((height, width, channels), np.float64)
+    ys = np.linspace(0.0, 1.0, height)[:, None]
+    xs = np.linspace(0.0, 1.0, width)[None, :]
+    for octave in range(octaves):
+        frequency = 2.0 * 2**octave
+        amplitude = 0.5**octave
+        for c in range(channels):
+            for _ in range(3):
+                fx, fy = rng.uniform(-frequency, frequency, 2)
+                phase = rng.uniform(0, 2 * np.pi)
+                image[..., c] += amplitude * np.sin(2 * np.pi * (fx * xs + fy * ys) + phase)
+    image -= image.min(axis=(0, 1))
+    image /= image.max(axis=(0, 1))
+    return (0.1 + 0.8 * image).astype(np.float32)
+
+
+def to_tensor(image: np.ndarray) -> torch.Tensor:
+    """(H, W, C) numpy -> (1, C, H, W) torch."""
+    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).unsqueeze(0)
+
+
+WALL_DEPTH_M = 12.0
+CAMERA_HEIGHT_M = 1.5
+
+
+def _surface_texture(a: np.ndarray, b: np.ndarray, seed: int) -> np.ndarray:
+    """(..., 3) smooth colour texture evaluated analytically at surface coordinates (a, b)."""
+    rng = np.random.default_rng(seed)
+    out = np.zeros((*a.shape, 3))
+    for channel in range(3):
+        for frequency in (0.4, 0.9, 2.0):
+            for _ in range(2):
+                fa, fb = rng.uniform(-frequency, frequency, 2)
+                out[..., channel] += (
+                    np.sin(2 * np.pi * (fa * a + fb * b) + rng.uniform(0, 2 * np.pi)) / frequency
+                )
+    return 0.5 + 0.12 * out
+
+
+def render_wall_and_ground(
+    height: int, width: int, K: np.ndarray, T_world_cam: np.ndarray, *, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ray-cast a textured wall (z = 12 m) and ground (y = +1.5 m, y points down).
+
+    Every pixel's colour is evaluated analytically at its exact hit point, so images of the
+    same world from different poses agree exactly where our warp should make them agree;
+    nothing here shares code with ``models.geometry``.
+
+    Args:
+        K: (3, 3) intrinsics; T_world_cam: (4, 4) camera-to-world pose.
+
+    Returns:
+        image (H, W, 3) float32 in [0, 1] and z-depth (H, W) float32.
+    """
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    rays_cam = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T  # (H, W, 3), z = 1
+    R, origin = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    rays = rays_cam @ R.T  # world directions
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_wall = (WALL_DEPTH_M - origin[2]) / rays[..., 2]
+        s_ground = (CAMERA_HEIGHT_M - origin[1]) / rays[..., 1]
+    s_wall = np.where(s_wall > 0, s_wall, np.inf)
+    s_ground = np.where(s_ground > 0, s_ground, np.inf)
+    hit_ground = s_ground < s_wall
+    s = np.minimum(s_wall, s_ground)
+    points = origin + s[..., None] * rays
+    wall = _surface_texture(points[..., 0], points[..., 1], seed)
+    ground = _surface_texture(points[..., 0], points[..., 2], seed + 1)
+    image = np.where(hit_ground[..., None], ground, wall).clip(0, 1)
+    depth = s  # rays_cam has z = 1, so the ray parameter is the z-depth
+    return image.astype(np.float32), depth.astype(np.float32)
+
+
+def wall_and_ground_triplet(
+    height: int, width: int, *, step_m: float = 0.6, seed: int = 0
+) -> dict[str, torch.Tensor]:
+    """A (t-1, t, t+1) sample of a camera driving forward with a slight yaw.
+
+    Returns:
+        rgb_tgt (1, 3, H, W), rgb_ctx (1, 2, 3, H, W) in offset order (-1, +1), K (1, 3, 3),
+        depth_tgt (1, 1, H, W) and the true T_ctx_tgt (1, 2, 4, 4).
+    """
+    K = make_K(height, width, dtype=torch.float64)[0].numpy()
+
+    def pose(k: int) -> np.ndarray:
+        yaw = 0.02 * k
+        T = np.eye(4)
+        T[:3, :3] = [[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]]
+        T[:3, 3] = [0.1 * k, 0.0, step_m * k]
+        return T
+
+    frames = {k: render_wall_and_ground(height, width, K, pose(k), seed=seed) for k in (-1, 0, 1)}
+    T_ctx_tgt = np.stack([np.linalg.inv(pose(k)) @ pose(0) for k in (-1, 1)])
+    return {
+        "rgb_tgt": to_tensor(frames[0][0]),
+        "rgb_ctx": torch.stack([to_tensor(frames[k][0]) for k in (-1, 1)], dim=1),
+        "K": torch.from_numpy(K).float().unsqueeze(0),
+        "depth_tgt": torch.from_numpy(frames[0][1])[None, None],
+        "T_ctx_tgt": torch.from_numpy(T_ctx_tgt).float().unsqueeze(0),
+    }
