@@ -1,0 +1,177 @@
+"""Two-stream pose network (paper section 3.2) and its RGB-only ablation baseline.
+
+Each tower is SfMLearner's pose branch: 7 stride-2 convs (widths 16, 32, 64, 128, 256, 256,
+256; kernels 7, 5, 3, ...), ReLU, then a 1x1 prediction conv and a global average pool: the
+paper's "8 convolutional layers plus a final average pooling layer". One tower sees the RGB
+pair (6 channels), the other the pair of predicted depth maps (2 channels).
+
+The pose net takes exactly two frames, in temporal order ``(first, second)``, and predicts the
+pose vector ``[tx, ty, tz, rx, ry, rz]`` of ``T_second_first`` (it maps points of the earlier
+camera into the later one). Always feeding temporally ordered pairs means the net learns one
+motion direction only (monodepth2); the caller inverts for sources that precede the target.
+
+Decisions the paper leaves open (METHOD.md f.1, f.3), each a constructor argument:
+- ``fusion``: ``"mean"`` (default): each tower predicts a full 6-DoF vector, as the paper
+  says, and the two are averaged; this keeps the two towers interchangeable and adds no
+  parameters. ``"learned"``: a learned softmax weighting of the two vectors (MLF-VO's late
+  fusion). ``"concat"``: the towers' last feature maps are concatenated and one shared 1x1
+  conv predicts the motion (early-late fusion).
+- ``group_norm``: GroupNorm between conv and ReLU (packnet) or none (SfMLearner, default).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+from torch import nn
+
+from models.depth_net import init_xavier, scaled_width
+
+TOWER_WIDTHS = (16, 32, 64, 128, 256, 256, 256)
+TOWER_KERNELS = (7, 5, 3, 3, 3, 3, 3)
+POSE_DOF = 6
+RGB_PAIR_CHANNELS = 6
+DEPTH_PAIR_CHANNELS = 2
+GROUP_NORM_GROUPS = 16
+
+# Keeps the initial predicted motion near identity, which stabilises early training
+# (SfMLearner; monodepth2 #260: it only matters early on).
+POSE_OUTPUT_SCALE = 0.01
+
+Fusion = Literal["mean", "learned", "concat"]
+
+
+class PoseTower(nn.Module):
+    """7 stride-2 convs; returns the (B, C, h, w) feature map before the prediction conv."""
+
+    def __init__(self, in_channels: int, *, width_mult: float, group_norm: bool) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        in_ch = in_channels
+        for width, kernel in zip(TOWER_WIDTHS, TOWER_KERNELS, strict=True):
+            out_ch = scaled_width(width, width_mult)
+            layers.append(nn.Conv2d(in_ch, out_ch, kernel, stride=2, padding=(kernel - 1) // 2))
+            if group_norm:
+                layers.append(nn.GroupNorm(math.gcd(GROUP_NORM_GROUPS, out_ch), out_ch))
+            layers.append(nn.ReLU(inplace=True))
+            in_ch = out_ch
+        self.layers = nn.Sequential(*layers)
+        self.out_channels = in_ch
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.layers(x)
+
+
+def _predict(head: nn.Conv2d, features: torch.Tensor) -> torch.Tensor:
+    """1x1 prediction conv, global average pool and output scaling: (B, C, h, w) -> (B, 6)."""
+    return POSE_OUTPUT_SCALE * head(features).mean(dim=(2, 3))
+
+
+class PoseNet(nn.Module):
+    """Pairwise pose regressor with an RGB tower and, when two-stream, a depth tower.
+
+    Args:
+        two_stream: add the depth tower (the paper's method); False is the RGB-only baseline.
+        fusion: how the towers' outputs are fused (module docstring).
+        width_mult: channel multiplier for both towers.
+        group_norm: GroupNorm in the towers.
+    """
+
+    def __init__(
+        self,
+        *,
+        two_stream: bool = True,
+        fusion: Fusion = "mean",
+        width_mult: float = 1.0,
+        group_norm: bool = False,
+    ) -> None:
+        super().__init__()
+        if fusion not in ("mean", "learned", "concat"):
+            raise ValueError(f"unknown fusion {fusion!r}; use 'mean', 'learned' or 'concat'")
+        self.two_stream = two_stream
+        self.fusion = fusion
+        self.rgb_tower = PoseTower(RGB_PAIR_CHANNELS, width_mult=width_mult, group_norm=group_norm)
+        feat = self.rgb_tower.out_channels
+        self.depth_tower = (
+            PoseTower(DEPTH_PAIR_CHANNELS, width_mult=width_mult, group_norm=group_norm)
+            if two_stream
+            else None
+        )
+        if two_stream and fusion == "concat":
+            self.rgb_head = nn.Conv2d(2 * feat, POSE_DOF, 1)
+            self.depth_head = None
+        else:
+            self.rgb_head = nn.Conv2d(feat, POSE_DOF, 1)
+            self.depth_head = nn.Conv2d(feat, POSE_DOF, 1) if two_stream else None
+        # Equal weights at init; softmax keeps them positive and summing to one.
+        self.fusion_logits = (
+            nn.Parameter(torch.zeros(2)) if two_stream and fusion == "learned" else None
+        )
+        init_xavier(self)
+
+    def forward(
+        self,
+        rgb_first: torch.Tensor,
+        rgb_second: torch.Tensor,
+        depth_first: torch.Tensor | None = None,
+        depth_second: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Predict the motion between two temporally ordered frames.
+
+        Args:
+            rgb_first, rgb_second: (B, 3, H, W) network-normalised images.
+            depth_first, depth_second: (B, 1, H, W) depth-stream inputs (two-stream only).
+
+        Returns:
+            (B, 6) pose vector of ``T_second_first``, ``[tx, ty, tz, rx, ry, rz]``.
+        """
+        rgb_features = self.rgb_tower(torch.cat([rgb_first, rgb_second], dim=1))
+        if self.depth_tower is None:
+            return _predict(self.rgb_head, rgb_features)
+        if depth_first is None or depth_second is None:
+            raise ValueError("the two-stream pose net needs depth for both frames")
+        depth_features = self.depth_tower(torch.cat([depth_first, depth_second], dim=1))
+        if self.fusion == "concat":
+            return _predict(self.rgb_head, torch.cat([rgb_features, depth_features], dim=1))
+        assert self.depth_head is not None
+        pose_rgb = _predict(self.rgb_head, rgb_features)  # (B, 6)
+        pose_depth = _predict(self.depth_head, depth_features)  # (B, 6)
+        if self.fusion == "mean":
+            return 0.5 * (pose_rgb + pose_depth)
+        assert self.fusion_logits is not None
+        weights = torch.softmax(self.fusion_logits, dim=0)  # (2,)
+        return weights[0] * pose_rgb + weights[1] * pose_depth
+
+
+DepthInput = Literal["normalized_inv_depth", "sigmoid", "capped_depth"]
+
+
+def depth_stream_input(
+    disp: torch.Tensor, *, representation: DepthInput, inv_depth: torch.Tensor, depth_cap: float
+) -> torch.Tensor:
+    """Build the depth tower's input from the depth net's scale-0 prediction (METHOD a.3.2).
+
+    ``normalized_inv_depth`` (default): inverse depth divided by its per-image mean. It is
+    scale-free, so the pose net sees geometry rather than the depth net's arbitrary monocular
+    scale, and it is the quantity the smoothness loss regularises. ``sigmoid``: the raw
+    disparity output (MLF-VO). ``capped_depth``: depth clipped at ``depth_cap`` and divided by
+    it, in [0, 1].
+
+    Args:
+        disp: (B, 1, H, W) sigmoid disparity.
+        representation: one of the three above.
+        inv_depth: (B, 1, H, W) inverse depth mapped from ``disp``.
+        depth_cap: cap in network depth units (``capped_depth`` only).
+
+    Returns:
+        (B, 1, H, W) depth-stream input.
+    """
+    if representation == "normalized_inv_depth":
+        return inv_depth / inv_depth.mean(dim=(2, 3), keepdim=True)
+    if representation == "sigmoid":
+        return disp
+    if representation == "capped_depth":
+        return (1.0 / inv_depth).clamp(max=depth_cap) / depth_cap
+    raise ValueError(f"unknown depth representation {representation!r}")
