@@ -1,0 +1,106 @@
+"""Noise patches (paper section 3.4) and colour jitter."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from models.augment import (
+    ColorJitterSpec,
+    NoisePatchSpec,
+    apply_noise_patches,
+    color_jitter,
+    draw_squares,
+    patch_side_range,
+    sample_patch_masks,
+)
+
+PAPER_PATCHES = NoisePatchSpec(
+    coverage=(0.2, 0.4), side_px=(80, 100), reference_size=320, probability=1.0
+)
+
+
+def test_patch_coverage_stays_inside_configured_range_over_many_draws() -> None:
+    generator = torch.Generator().manual_seed(0)
+    masks = sample_patch_masks(400, 320, 320, PAPER_PATCHES, generator=generator)
+    coverage = masks.float().mean(dim=(1, 2, 3))
+    assert float(coverage.min()) >= 0.2
+    assert float(coverage.max()) <= 0.4
+    # The drawn target is U(0.2, 0.4); coverage overshoots it by at most part of one patch,
+    # so the spread must fill the range rather than pile up at one end.
+    assert float(coverage.min()) < 0.23 and float(coverage.max()) > 0.37
+    assert 0.28 < float(coverage.mean()) < 0.35
+
+
+def test_patch_sides_follow_configured_range_and_scale_with_resolution() -> None:
+    # At 320x320 sides are 80..100 px; at 128x128 they scale by area to 32..40 px.
+    for size, (low, high) in ((320, (80, 100)), (128, (32, 40))):
+        assert patch_side_range(PAPER_PATCHES, size, size) == (low, high)
+        top, left, side = draw_squares(
+            2000, size, size, (low, high), generator=torch.Generator().manual_seed(1)
+        )
+        assert int(side.min()) == low and int(side.max()) == high
+        assert abs(float(side.float().mean()) - (low + high) / 2) < 1.0
+        assert int(top.min()) >= 0 and int((top + side).max()) <= size
+        assert int(left.min()) >= 0 and int((left + side).max()) <= size
+        # Placement is uniform over the valid corners: both extremes are reachable.
+        assert int(top.min()) < 5 and int((top + side).max()) > size - 5
+
+
+def test_masks_are_unions_of_in_range_squares() -> None:
+    # A coverage target below one square's area stops after one square; cv2's connected
+    # components (an independent oracle) must then find a single square of a drawn side.
+    spec = NoisePatchSpec(
+        coverage=(0.01, 0.1), side_px=(80, 100), reference_size=320, probability=1.0
+    )
+    masks = sample_patch_masks(50, 320, 320, spec, generator=torch.Generator().manual_seed(4))
+    for mask in masks[:, 0].numpy().astype(np.uint8):
+        count, _, stats, _ = cv2.connectedComponentsWithStats(mask)
+        assert count == 2  # background + one square
+        width, height = stats[1, cv2.CC_STAT_WIDTH], stats[1, cv2.CC_STAT_HEIGHT]
+        assert width == height and 80 <= width <= 100
+        assert stats[1, cv2.CC_STAT_AREA] == width * height
+
+
+def test_probability_zero_draws_no_patches() -> None:
+    masks = sample_patch_masks(20, 64, 64, PAPER_PATCHES._replace(probability=0.0))
+    assert not masks.any()
+
+
+def test_noise_patches_share_mask_and_fill_within_range() -> None:
+    generator = torch.Generator().manual_seed(2)
+    rgb = torch.full((3, 3, 64, 64), 0.5)
+    depth = torch.linspace(0.5, 2.0, 64 * 64).reshape(1, 1, 64, 64).repeat(3, 1, 1, 1)
+    new_rgb, new_depth, mask = apply_noise_patches(rgb, depth, PAPER_PATCHES, generator=generator)
+    assert new_depth is not None
+    keep = ~mask
+    assert torch.equal(new_rgb[keep.expand_as(rgb)], rgb[keep.expand_as(rgb)])
+    assert torch.equal(new_depth[keep], depth[keep])
+    noise_rgb = new_rgb[mask.expand_as(rgb)]
+    assert float(noise_rgb.min()) >= 0.0 and float(noise_rgb.max()) <= 1.0
+    assert float(noise_rgb.std()) > 0.25  # uniform noise (std 0.289), not a constant fill
+    noise_depth = new_depth[mask]
+    assert float(noise_depth.min()) >= 0.5 and float(noise_depth.max()) <= 2.0
+    # Inputs are not modified in place.
+    assert torch.equal(rgb, torch.full((3, 3, 64, 64), 0.5))
+
+
+def test_color_jitter_is_shared_across_frames_and_bounded() -> None:
+    spec = ColorJitterSpec(brightness=0.2, contrast=0.2, saturation=0.2, hue=0.1, probability=1.0)
+    frame = torch.rand(4, 1, 3, 16, 16)
+    images = frame.repeat(1, 3, 1, 1, 1)  # three identical frames per sample
+    out = color_jitter(images, spec, generator=torch.Generator().manual_seed(0))
+    assert out.shape == images.shape
+    assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
+    torch.testing.assert_close(out[:, 0], out[:, 1])  # one draw per sample
+    torch.testing.assert_close(out[:, 0], out[:, 2])
+    assert not torch.allclose(out, images)
+    untouched = color_jitter(images, spec._replace(probability=0.0))
+    assert torch.equal(untouched, images)
+
+
+def test_color_jitter_identity_at_zero_strength() -> None:
+    spec = ColorJitterSpec(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0, probability=1.0)
+    images = torch.rand(2, 3, 3, 8, 8)
+    torch.testing.assert_close(color_jitter(images, spec), images, atol=1e-5, rtol=0)
