@@ -1,0 +1,274 @@
+"""The SfM model: depth net + pose net + warp + objective for one (t-1, t, t+1) sample.
+
+Data flow (METHOD.md a.1):
+1. Depth net on the target at 4 scales; on each context frame at scale 0 only when the pose
+   net is two-stream (3 depth passes per sample).
+2. Pose net on temporally ordered pairs. For a context after the target,
+   ``P(I_t, I_c)`` is ``T_c_t`` = ``T_ctx_tgt`` directly; for one before it, ``P(I_c, I_t)``
+   is ``T_t_c`` and is inverted. Noise patches and colour jitter touch the pose net's (and
+   jitter the depth net's) inputs only; the loss compares clean images.
+3. Every scale's disparity is upsampled to the input resolution, turned into depth, and used
+   to warp the clean context images into the target view with the full-resolution K.
+4. ``models.losses.multiscale_loss``.
+
+``detach_depth_for_pose`` (METHOD.md f.2, open in the paper): True (default) feeds the depth
+tower a detached depth, so the depth net learns only from what the warp says about geometry
+and cannot be shaped into a side channel for the pose net; it also lets the context-frame
+depth passes run without an autograd graph, a third of the depth net's activation memory.
+False trains both through the depth tower too. The choice is to be settled by the ablation.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from models.augment import ColorJitterSpec, NoisePatchSpec, apply_noise_patches, color_jitter
+from models.depth_net import DispMapping, DispNet, disp_to_inv_depth, normalize_image
+from models.geometry import invert_transform, pose_vec_to_transform, warp_image
+from models.losses import LossTerms, multiscale_loss
+from models.pose_net import DepthInput, PoseNet, depth_stream_input
+
+
+class SfMOutput(NamedTuple):
+    """Everything one forward pass produces."""
+
+    loss: LossTerms
+    disps: list[torch.Tensor]  # per scale, (B, 1, H_s, W_s) sigmoid disparity of the target
+    depth: torch.Tensor  # (B, 1, H, W) target depth at scale 0
+    T_ctx_tgt: torch.Tensor  # (B, N, 4, 4) predicted target -> context transforms
+    warped: torch.Tensor  # (B, N, 3, H, W) contexts warped with scale-0 depth (for logging)
+
+
+class SfMModel(nn.Module):
+    """Owns both networks and computes the self-supervised objective.
+
+    Args:
+        depth_net: DispNet.
+        pose_net: PoseNet (two-stream or RGB-only).
+        context_offsets: frame offset of each context relative to the target, e.g. (-1, 1).
+        disp_mapping, min_depth, max_depth: sigmoid -> depth mapping (``disp_to_depth``).
+        depth_input: depth tower input representation (``depth_stream_input``).
+        depth_cap: cap for the ``capped_depth`` representation.
+        detach_depth_for_pose: see module docstring.
+        ssim_weight, smoothness_weight: alpha and lambda of the objective.
+        automask: auto-masking with identity errors.
+        min_over_sources: per-pixel minimum over contexts (False averages them).
+        padding_mode: ``grid_sample`` padding of the warp.
+        noise_patches: sparsity augmentation of the pose inputs in training, or None.
+        color_jitter: jitter of the network inputs in training, or None.
+    """
+
+    def __init__(
+        self,
+        depth_net: DispNet,
+        pose_net: PoseNet,
+        *,
+        context_offsets: tuple[int, ...] = (-1, 1),
+        disp_mapping: DispMapping,
+        min_depth: float,
+        max_depth: float,
+        depth_input: DepthInput,
+        depth_cap: float,
+        detach_depth_for_pose: bool,
+        ssim_weight: float,
+        smoothness_weight: float,
+        automask: bool = True,
+        min_over_sources: bool = True,
+        padding_mode: str = "border",
+        noise_patches: NoisePatchSpec | None = None,
+        color_jitter: ColorJitterSpec | None = None,
+    ) -> None:
+        super().__init__()
+        if any(offset == 0 for offset in context_offsets):
+            raise ValueError(f"context offsets must be non-zero, got {context_offsets}")
+        self.depth_net = depth_net
+        self.pose_net = pose_net
+        self.context_offsets = tuple(context_offsets)
+        self.disp_mapping: DispMapping = disp_mapping
+        self.min_depth = min_depth
+        self.max_depth = max_depth
+        self.depth_input: DepthInput = depth_input
+        self.depth_cap = depth_cap
+        self.detach_depth_for_pose = detach_depth_for_pose
+        self.ssim_weight = ssim_weight
+        self.smoothness_weight = smoothness_weight
+        self.automask = automask
+        self.min_over_sources = min_over_sources
+        self.padding_mode = padding_mode
+        self.noise_patches = noise_patches
+        self.color_jitter = color_jitter
+
+    def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
+        """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
+        return disp_to_inv_depth(
+            disp, mapping=self.disp_mapping, min_depth=self.min_depth, max_depth=self.max_depth
+        )
+
+    def predict_depth(self, image: torch.Tensor) -> torch.Tensor:
+        """Scale-0 depth (B, 1, H, W) of images (B, 3, H, W) in [0, 1]."""
+        return 1.0 / self.inv_depth(self.depth_net(image)[0])
+
+    def pose_stream_inputs(
+        self, rgb: torch.Tensor, disp: torch.Tensor | None, generator: torch.Generator | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Prepare one frame's pose-net inputs: depth representation, noise patches, norm.
+
+        Args:
+            rgb: (B, 3, H, W) network image in [0, 1].
+            disp: (B, 1, H, W) scale-0 sigmoid disparity, or None for RGB-only.
+
+        Returns:
+            (B, 3, H, W) normalised RGB and (B, 1, H, W) depth input or None.
+        """
+        depth_in = None
+        if disp is not None:
+            if self.detach_depth_for_pose:
+                disp = disp.detach()
+            depth_in = depth_stream_input(
+                disp,
+                representation=self.depth_input,
+                inv_depth=self.inv_depth(disp),
+                depth_cap=self.depth_cap,
+            )
+        if self.training and self.noise_patches is not None:
+            rgb, depth_in, _ = apply_noise_patches(
+                rgb, depth_in, self.noise_patches, generator=generator
+            )
+        return normalize_image(rgb), depth_in
+
+    def predict_pose(
+        self,
+        rgb_first: torch.Tensor,
+        rgb_second: torch.Tensor,
+        disp_first: torch.Tensor | None = None,
+        disp_second: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """``T_second_first`` (B, 4, 4) for temporally ordered frames (B, 3, H, W) in [0, 1]."""
+        rgb_a, depth_a = self.pose_stream_inputs(rgb_first, disp_first, generator)
+        rgb_b, depth_b = self.pose_stream_inputs(rgb_second, disp_second, generator)
+        return pose_vec_to_transform(self.pose_net(rgb_a, rgb_b, depth_a, depth_b))
+
+    def forward(
+        self,
+        rgb_tgt: torch.Tensor,
+        rgb_ctx: torch.Tensor,
+        K: torch.Tensor,
+        *,
+        generator: torch.Generator | None = None,
+    ) -> SfMOutput:
+        """Run the whole objective on one batch.
+
+        Args:
+            rgb_tgt: (B, 3, H, W) target frame in [0, 1].
+            rgb_ctx: (B, N, 3, H, W) context frames in ``context_offsets`` order.
+            K: (B, 3, 3) intrinsics at this resolution.
+            generator: RNG for augmentation and the auto-mask tie-break.
+
+        Returns:
+            ``SfMOutput``.
+        """
+        N = rgb_ctx.shape[1]
+        if len(self.context_offsets) != N:
+            raise ValueError(f"expected {len(self.context_offsets)} context frames, got {N}")
+        net_tgt, net_ctx = self.network_inputs(rgb_tgt, rgb_ctx, generator)
+        disps, T_ctx_tgt = self.predict_geometry(net_tgt, net_ctx, generator)
+        loss, depth, warped = self.objective(rgb_tgt, rgb_ctx, K, disps, T_ctx_tgt, generator)
+        return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
+
+    def network_inputs(
+        self, rgb_tgt: torch.Tensor, rgb_ctx: torch.Tensor, generator: torch.Generator | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Colour-jittered copies (training only) of target (B, 3, H, W) and contexts."""
+        if not (self.training and self.color_jitter is not None):
+            return rgb_tgt, rgb_ctx
+        frames = color_jitter(
+            torch.cat([rgb_tgt.unsqueeze(1), rgb_ctx], dim=1),
+            self.color_jitter,
+            generator=generator,
+        )  # (B, 1+N, 3, H, W)
+        return frames[:, 0], frames[:, 1:]
+
+    def predict_geometry(
+        self, net_tgt: torch.Tensor, net_ctx: torch.Tensor, generator: torch.Generator | None
+    ) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """Both networks: target disparities per scale and (B, N, 4, 4) ``T_ctx_tgt``."""
+        B, N, C, H, W = net_ctx.shape
+        disps = self.depth_net(net_tgt)  # per scale (B, 1, H_s, W_s)
+        ctx_disps: list[torch.Tensor | None] = [None] * N
+        if self.pose_net.two_stream:
+            with torch.set_grad_enabled(torch.is_grad_enabled() and not self.detach_depth_for_pose):
+                flat = self.depth_net(net_ctx.reshape(B * N, C, H, W))[0]  # (B*N, 1, H, W)
+            ctx_disps = list(flat.reshape(B, N, 1, H, W).unbind(dim=1))
+
+        transforms = []
+        for index, offset in enumerate(self.context_offsets):
+            ctx_disp = ctx_disps[index]
+            if offset > 0:
+                T_ctx_tgt = self.predict_pose(
+                    net_tgt, net_ctx[:, index], disps[0], ctx_disp, generator
+                )
+            else:
+                T_tgt_ctx = self.predict_pose(
+                    net_ctx[:, index], net_tgt, ctx_disp, disps[0], generator
+                )
+                T_ctx_tgt = invert_transform(T_tgt_ctx)
+            transforms.append(T_ctx_tgt)
+        return disps, torch.stack(transforms, dim=1)
+
+    def objective(
+        self,
+        rgb_tgt: torch.Tensor,
+        rgb_ctx: torch.Tensor,
+        K: torch.Tensor,
+        disps: list[torch.Tensor],
+        T_ctx_tgt: torch.Tensor,
+        generator: torch.Generator | None = None,
+    ) -> tuple[LossTerms, torch.Tensor, torch.Tensor]:
+        """Warp the clean contexts with every scale's depth and evaluate the loss.
+
+        Returns:
+            The loss terms, the (B, 1, H, W) scale-0 depth and the (B, N, 3, H, W) contexts
+            warped with it.
+        """
+        H, W = rgb_tgt.shape[-2:]
+        inv_depths, warped = [], []
+        for disp in disps:
+            disp_full = F.interpolate(disp, size=(H, W), mode="bilinear", align_corners=False)
+            inv_depth = self.inv_depth(disp_full)  # (B, 1, H, W)
+            inv_depths.append(inv_depth)
+            warped.append(self.warp_contexts(rgb_ctx, 1.0 / inv_depth, T_ctx_tgt, K))
+        loss = multiscale_loss(
+            rgb_tgt,
+            rgb_ctx,
+            warped,
+            inv_depths,
+            ssim_weight=self.ssim_weight,
+            smoothness_weight=self.smoothness_weight,
+            automask=self.automask,
+            min_over_sources=self.min_over_sources,
+            generator=generator,
+        )
+        return loss, 1.0 / inv_depths[0], warped[0]
+
+    def warp_contexts(
+        self,
+        rgb_ctx: torch.Tensor,
+        depth_tgt: torch.Tensor,
+        T_ctx_tgt: torch.Tensor,
+        K: torch.Tensor,
+    ) -> torch.Tensor:
+        """Warp all N contexts (B, N, 3, H, W) into the target with one batched call."""
+        B, N, C, H, W = rgb_ctx.shape
+        warped, _ = warp_image(
+            rgb_ctx.reshape(B * N, C, H, W),
+            depth_tgt.repeat_interleave(N, dim=0),  # (B*N, 1, H, W), sample-major like ctx
+            T_ctx_tgt.reshape(B * N, 4, 4),
+            K.repeat_interleave(N, dim=0),
+            padding_mode=self.padding_mode,
+        )
+        return warped.reshape(B, N, C, H, W)

@@ -1,0 +1,91 @@
+"""Map the config tree onto model constructors (the only config-aware model code).
+
+``models/`` stays config-agnostic (its constructors take plain arguments), so these
+functions live here rather than in ``models/__init__.py``, which must not import pipeline.
+"""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+import torch
+
+from models.augment import ColorJitterSpec, NoisePatchSpec
+from models.depth_net import DispNet
+from models.pose_net import PoseNet
+from models.sfm import SfMModel
+from pipeline.config import ColorJitterConfig, NoisePatchConfig, TrainConfig
+
+Spec = TypeVar("Spec", NoisePatchSpec, ColorJitterSpec)
+
+
+def build_depth_net(cfg: TrainConfig) -> DispNet:
+    return DispNet(width_mult=cfg.depth_net.width_mult)
+
+
+def build_pose_net(cfg: TrainConfig) -> PoseNet:
+    pose = cfg.pose_net
+    return PoseNet(
+        two_stream=pose.two_stream,
+        fusion=pose.fusion,
+        width_mult=pose.width_mult,
+        group_norm=pose.group_norm,
+    )
+
+
+def augmentation_spec(
+    cfg: NoisePatchConfig | ColorJitterConfig, spec_type: type[Spec]
+) -> Spec | None:
+    """The models/ spec of an augmentation section, None when it is disabled.
+
+    Spec fields and config fields share their names, so the spec takes exactly the fields it
+    declares; a config field without a spec counterpart (``enabled``) stays here.
+    """
+    if not cfg.enabled:
+        return None
+    return spec_type(**{name: getattr(cfg, name) for name in spec_type._fields})
+
+
+def build_sfm_model(cfg: TrainConfig) -> SfMModel:
+    """Depth net, pose net, objective and augmentation as one module (DDP wraps this)."""
+    depth, pose, loss = cfg.depth_net, cfg.pose_net, cfg.loss
+    return SfMModel(
+        build_depth_net(cfg),
+        build_pose_net(cfg),
+        context_offsets=cfg.data.context_offsets,
+        disp_mapping=depth.disp_mapping,
+        min_depth=depth.min_depth,
+        max_depth=depth.max_depth,
+        depth_input=pose.depth_input,
+        depth_cap=pose.depth_cap,
+        detach_depth_for_pose=pose.detach_depth,
+        ssim_weight=loss.ssim_weight,
+        smoothness_weight=loss.smoothness_weight,
+        automask=loss.automask,
+        min_over_sources=loss.min_over_sources,
+        padding_mode=loss.padding_mode,
+        noise_patches=augmentation_spec(cfg.augment.noise_patches, NoisePatchSpec),
+        color_jitter=augmentation_spec(cfg.augment.color_jitter, ColorJitterSpec),
+    )
+
+
+def build_optimizer(cfg: TrainConfig, model: SfMModel) -> torch.optim.Adam:
+    """Adam with one parameter group per network and its own learning rate (paper 4.2)."""
+    optim = cfg.optim
+    return torch.optim.Adam(
+        [
+            {"params": model.depth_net.parameters(), "lr": optim.lr_depth, "name": "depth_net"},
+            {"params": model.pose_net.parameters(), "lr": optim.lr_pose, "name": "pose_net"},
+        ],
+        betas=optim.betas,
+        weight_decay=optim.weight_decay,
+    )
+
+
+def build_scheduler(
+    cfg: TrainConfig, optimizer: torch.optim.Optimizer
+) -> torch.optim.lr_scheduler.StepLR:
+    """Halve both learning rates every ``lr_step_epochs``; step it once per epoch."""
+    return torch.optim.lr_scheduler.StepLR(
+        optimizer, step_size=cfg.optim.lr_step_epochs, gamma=cfg.optim.lr_gamma
+    )

@@ -1,0 +1,325 @@
+"""The one config tree: frozen, slotted, keyword-only dataclasses with annotated defaults.
+
+Defaults live only here (each field says what it means and where its value comes from). Two
+presets build on them: ``paper`` (exactly the paper's training setup) and ``cpu`` (small
+enough to learn on 2 CPU cores). Experiments override presets with a TOML file and
+``--set section.key=value``; the loader is strict: an unknown key is an error that lists the
+valid keys, and values are type-checked.
+
+Constructors in ``models/`` never see this tree; ``pipeline.build`` maps it onto them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+_FROZEN = {"frozen": True, "slots": True, "kw_only": True}
+
+
+@dataclass(**_FROZEN)
+class DataConfig:
+    height: int = 320  # network input height (paper section 4.2: 320x320)
+    width: int = 320  # network input width
+    context_offsets: tuple[int, ...] = (-1, 1)  # source frames relative to the target
+
+
+@dataclass(**_FROZEN)
+class DepthNetConfig:
+    width_mult: float = 1.0  # channel multiplier; 1.0 is the paper's DispNet
+    disp_mapping: Literal["minmax", "sfmlearner"] = "minmax"  # sigmoid -> depth (METHOD a.2)
+    min_depth: float = 0.1  # monodepth2's range; bounds depth for the minmax mapping
+    max_depth: float = 100.0
+
+
+@dataclass(**_FROZEN)
+class PoseNetConfig:
+    two_stream: bool = True  # RGB + depth towers (paper); False is the RGB-only ablation
+    fusion: Literal["mean", "learned", "concat"] = "mean"  # open in the paper, see pose_net
+    depth_input: Literal["normalized_inv_depth", "sigmoid", "capped_depth"] = (
+        "normalized_inv_depth"  # depth tower input (METHOD a.3.2)
+    )
+    depth_cap: float = 80.0  # only for depth_input = capped_depth, network depth units
+    detach_depth: bool = True  # stop pose-loss gradients into the depth net (models.sfm)
+    width_mult: float = 1.0  # channel multiplier of both towers
+    group_norm: bool = False  # GroupNorm in the towers (packnet) or none (SfMLearner)
+
+
+@dataclass(**_FROZEN)
+class LossConfig:
+    ssim_weight: float = 0.85  # alpha, paper section 4.2
+    smoothness_weight: float = 0.1  # lambda, paper section 4.2 (monodepth2 uses 1e-3)
+    automask: bool = True  # identity-reprojection auto-mask (paper eq. 2)
+    min_over_sources: bool = True  # per-pixel minimum over sources (paper eq. 3)
+    padding_mode: Literal["border", "zeros"] = "border"  # warp padding (monodepth2: border)
+
+
+@dataclass(**_FROZEN)
+class NoisePatchConfig:
+    enabled: bool = True  # sparsity-inducing augmentation of the pose inputs (paper 3.4)
+    coverage: tuple[float, float] = (0.2, 0.4)  # share of the image, paper section 4.2
+    side_px: tuple[int, int] = (80, 100)  # square side at reference_size, paper section 4.2
+    reference_size: int = 320  # resolution the side range refers to (scaled by area)
+    probability: float = 1.0  # per frame; METHOD a.6 step 5
+
+
+@dataclass(**_FROZEN)
+class ColorJitterConfig:
+    enabled: bool = True  # jitter of the network inputs only (monodepth2)
+    brightness: float = 0.2  # factor in [0.8, 1.2], monodepth2
+    contrast: float = 0.2
+    saturation: float = 0.2
+    hue: float = 0.1  # fraction of the hue circle, [-0.1, 0.1]
+    probability: float = 0.5  # monodepth2 applies jitter to half the samples
+
+
+@dataclass(**_FROZEN)
+class AugmentConfig:
+    noise_patches: NoisePatchConfig = field(default_factory=NoisePatchConfig)
+    color_jitter: ColorJitterConfig = field(default_factory=ColorJitterConfig)
+
+
+@dataclass(**_FROZEN)
+class OptimConfig:
+    batch_size: int = 8  # per step over all workers, paper section 4.2
+    epochs: int = 200  # paper section 4.2
+    lr_depth: float = 1e-3  # Adam, paper section 4.2
+    lr_pose: float = 5e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    lr_step_epochs: int = 80  # StepLR: halve every 80 epochs
+    lr_gamma: float = 0.5
+    weight_decay: float = 0.0  # the paper uses none
+
+
+@dataclass(**_FROZEN)
+class TrainConfig:
+    preset: str = "paper"  # which preset this config started from (provenance only)
+    seed: int = 0
+    experiment_name: str = "twostream"
+    data: DataConfig = field(default_factory=DataConfig)
+    depth_net: DepthNetConfig = field(default_factory=DepthNetConfig)
+    pose_net: PoseNetConfig = field(default_factory=PoseNetConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+
+
+def paper_preset() -> TrainConfig:
+    """Exactly the paper's setup (section 4.2): 320x320, batch 8, 200 epochs, ..."""
+    return TrainConfig(preset="paper")
+
+
+def cpu_preset() -> TrainConfig:
+    """Small enough to learn on 2 CPU cores: 128x128, half-width networks, batch 4.
+
+    The learning-rate schedule keeps the paper's shape (halve at 40 % of training); patch
+    sides scale with the resolution automatically (32-40 px at 128x128).
+    """
+    return TrainConfig(
+        preset="cpu",
+        experiment_name="twostream-cpu",
+        data=DataConfig(height=128, width=128),
+        depth_net=DepthNetConfig(width_mult=0.5),
+        pose_net=PoseNetConfig(width_mult=0.5),
+        optim=OptimConfig(batch_size=4, epochs=20, lr_step_epochs=8),
+    )
+
+
+PRESETS = {"paper": paper_preset, "cpu": cpu_preset}
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Nested plain dict (tuples become lists) for TOML/JSON/Ray."""
+
+    def convert(value: Any) -> Any:
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            return {f.name: convert(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, tuple):
+            return [convert(v) for v in value]
+        return value
+
+    return convert(cfg)
+
+
+def to_flat_dict(cfg: Any) -> dict[str, Any]:
+    """Dotted keys, e.g. ``{"optim.lr_depth": 0.001}`` (for mlflow params)."""
+    flat: dict[str, Any] = {}
+
+    def walk(prefix: str, value: Any) -> None:
+        if isinstance(value, dict):
+            for key, sub in value.items():
+                walk(f"{prefix}{key}.", sub)
+        else:
+            flat[prefix[:-1]] = value
+
+    walk("", to_dict(cfg))
+    return flat
+
+
+def _check_value(path: str, hint: Any, value: Any) -> Any:
+    """Type-check ``value`` against ``hint`` and convert lists to tuples."""
+    origin = typing.get_origin(hint)
+    if origin is Literal:
+        if value not in typing.get_args(hint):
+            raise ValueError(f"{path}: {value!r} is not one of {list(typing.get_args(hint))}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, Sequence) or isinstance(value, str):
+            raise ValueError(f"{path}: expected a list, got {value!r}")
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_check_value(f"{path}[{i}]", args[0], v) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ValueError(f"{path}: expected {len(args)} values, got {list(value)!r}")
+        return tuple(
+            _check_value(f"{path}[{i}]", a, v)
+            for i, (a, v) in enumerate(zip(args, value, strict=True))
+        )
+    if origin in (types.UnionType, typing.Union):
+        for option in typing.get_args(hint):
+            try:
+                return _check_value(path, option, value)
+            except ValueError:
+                continue
+        raise ValueError(f"{path}: {value!r} does not match {hint}")
+    if hint is type(None):
+        if value is not None:
+            raise ValueError(f"{path}: expected null, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{path}: expected true/false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{path}: expected a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{path}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"{path}: unsupported config type {hint}")  # a bug in this module
+
+
+def from_dict(cls: type, data: Mapping[str, Any], *, base: Any = None, path: str = "") -> Any:
+    """Build dataclass ``cls`` from a nested mapping, strictly.
+
+    Keys absent from ``data`` keep their value in ``base`` (or the field default). An unknown
+    key raises ``ValueError`` naming it and listing the valid keys of that section.
+    """
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        where = path.rstrip(".") or "top level"
+        raise ValueError(
+            f"unknown config key(s) {[path + k for k in unknown]} in {where}; valid keys: {names}"
+        )
+    values = {}
+    for name in names:
+        hint = hints[name]
+        current = getattr(base, name) if base is not None else None
+        if dataclasses.is_dataclass(hint):
+            sub = data.get(name, {})
+            if not isinstance(sub, Mapping):
+                raise ValueError(f"{path}{name}: expected a table of keys, got {sub!r}")
+            values[name] = from_dict(hint, sub, base=current, path=f"{path}{name}.")
+        elif name in data:
+            values[name] = _check_value(path + name, hint, data[name])
+        elif base is not None:
+            values[name] = current
+    return cls(**values)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``a.b.c=value``; the value is read as TOML (``1e-4``, ``true``, ``[1, 2]``)
+    and falls back to a bare string (``fusion=concat``)."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"override {text!r} must look like section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.strip().split("."), value
+
+
+def _merge(into: dict[str, Any], keys: list[str], value: Any) -> None:
+    node = into
+    for key in keys[:-1]:
+        node = node.setdefault(key, {})
+        if not isinstance(node, dict):
+            raise ValueError(f"override {'.'.join(keys)}: {key} is not a section")
+    node[keys[-1]] = value
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Cross-field checks that types alone cannot express; raises ``ValueError``."""
+    problems = []
+    if cfg.data.height < 2 or cfg.data.width < 2:
+        problems.append("data.height and data.width must be at least 2")
+    if 0 in cfg.data.context_offsets or not cfg.data.context_offsets:
+        problems.append("data.context_offsets must be non-empty and non-zero")
+    if not 0 < cfg.depth_net.min_depth < cfg.depth_net.max_depth:
+        problems.append("need 0 < depth_net.min_depth < depth_net.max_depth")
+    patches = cfg.augment.noise_patches
+    low, high = patches.coverage
+    if not 0.0 <= low <= high < 1.0:
+        problems.append("augment.noise_patches.coverage must satisfy 0 <= low <= high < 1")
+    if not 1 <= patches.side_px[0] <= patches.side_px[1]:
+        problems.append("augment.noise_patches.side_px must satisfy 1 <= low <= high")
+    side_scale = math.sqrt(cfg.data.height * cfg.data.width) / patches.reference_size
+    smallest_share = (patches.side_px[0] * side_scale) ** 2 / (cfg.data.height * cfg.data.width)
+    if patches.enabled and high > 0 and smallest_share > high:
+        problems.append(
+            "augment.noise_patches: the smallest patch covers more than "
+            "coverage[1]; no mask can satisfy the range"
+        )
+    for name in ("batch_size", "epochs", "lr_step_epochs"):
+        if getattr(cfg.optim, name) < 1:
+            problems.append(f"optim.{name} must be at least 1")
+    if problems:
+        raise ValueError("invalid config: " + "; ".join(problems))
+    return cfg
+
+
+def load_config(
+    preset: str = "paper", *, path: str | Path | None = None, overrides: Sequence[str] = ()
+) -> TrainConfig:
+    """Preset, then a TOML override file, then ``--set`` overrides; strict and validated."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; valid presets: {sorted(PRESETS)}")
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"config file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as error:
+            raise ValueError(f"config file {path} is not valid TOML: {error}") from None
+    for text in overrides:
+        keys, value = parse_override(text)
+        _merge(data, keys, value)
+    try:
+        cfg = from_dict(TrainConfig, data, base=PRESETS[preset]())
+    except ValueError as error:
+        source = f" (from {path})" if path is not None else ""
+        raise ValueError(f"{error}{source}") from None
+    return validate(cfg)
+
+
+def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
+    """Rebuild a full config from ``to_dict`` output (checkpoints, Ray workers)."""
+    return validate(from_dict(TrainConfig, data))

@@ -1,0 +1,173 @@
+"""The SfM composition: shapes, pose directions, clean loss targets, gradients, overfitting."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+import torch.nn.functional as F
+from helpers import make_K, wall_and_ground_triplet
+
+from models.geometry import invert_transform
+from models.losses import LossTerms, multiscale_loss
+from models.sfm import SfMModel, SfMOutput
+from pipeline.build import build_optimizer, build_sfm_model
+from pipeline.config import TrainConfig, load_config
+
+
+def small_config(*overrides: str) -> TrainConfig:
+    return load_config(
+        "cpu", overrides=["depth_net.width_mult=0.25", "pose_net.width_mult=0.25", *overrides]
+    )
+
+
+@pytest.mark.parametrize("two_stream", [True, False])
+@pytest.mark.parametrize(("height", "width"), [(320, 320), (375, 1242)])
+def test_sfm_output_shapes(two_stream: bool, height: int, width: int) -> None:
+    model = build_sfm_model(small_config(f"pose_net.two_stream={str(two_stream).lower()}"))
+    model.eval()
+    with torch.no_grad():
+        out = model(
+            torch.rand(1, 3, height, width),
+            torch.rand(1, 2, 3, height, width),
+            make_K(height, width),
+        )
+    assert tuple(out.disps[0].shape[-2:]) == (height, width)
+    assert len(out.disps) == 4
+    assert out.depth.shape == (1, 1, height, width)
+    assert out.T_ctx_tgt.shape == (1, 2, 4, 4)
+    assert out.warped.shape == (1, 2, 3, height, width)
+    for term in out.loss:
+        assert term.shape == () and torch.isfinite(term)
+
+
+def test_pose_pairs_are_temporally_ordered_and_inverted_for_past_contexts() -> None:
+    model = build_sfm_model(small_config())
+    model.eval()
+    H, W = 64, 64
+    tgt, ctx = torch.rand(1, 3, H, W), torch.rand(1, 2, 3, H, W)
+    with torch.no_grad():
+        out = model(tgt, ctx, make_K(H, W))
+        disp_tgt = model.depth_net(tgt)[0]
+        disp_prev, disp_next = (model.depth_net(ctx[:, i])[0] for i in range(2))
+        # offset -1: P(I_{t-1}, I_t) = T_t_{t-1}, inverted to T_{t-1}_t
+        T_prev_tgt = invert_transform(model.predict_pose(ctx[:, 0], tgt, disp_prev, disp_tgt))
+        # offset +1: P(I_t, I_{t+1}) = T_{t+1}_t, used directly
+        T_next_tgt = model.predict_pose(tgt, ctx[:, 1], disp_tgt, disp_next)
+    torch.testing.assert_close(out.T_ctx_tgt[:, 0], T_prev_tgt, atol=1e-6, rtol=0)
+    torch.testing.assert_close(out.T_ctx_tgt[:, 1], T_next_tgt, atol=1e-6, rtol=0)
+
+
+def clean_loss(
+    model: SfMModel, out: SfMOutput, tgt: torch.Tensor, ctx: torch.Tensor, K: torch.Tensor
+) -> LossTerms:
+    """The objective recomputed from clean images with the model's predicted geometry."""
+    H, W = tgt.shape[-2:]
+    inv_depths = [
+        model.inv_depth(F.interpolate(d, size=(H, W), mode="bilinear", align_corners=False))
+        for d in out.disps
+    ]
+    warped = [model.warp_contexts(ctx, 1.0 / inv, out.T_ctx_tgt, K) for inv in inv_depths]
+    return multiscale_loss(
+        tgt,
+        ctx,
+        warped,
+        inv_depths,
+        ssim_weight=model.ssim_weight,
+        smoothness_weight=model.smoothness_weight,
+        automask=False,
+    )
+
+
+def test_noise_patches_reach_pose_inputs_but_never_the_loss_images() -> None:
+    # Auto-mask off so that the loss has no randomness of its own and can be recomputed.
+    cfg = small_config("loss.automask=false", "augment.color_jitter.enabled=false")
+    model = build_sfm_model(cfg)
+    model.train()
+    H, W = 64, 96
+    tgt, ctx, K = torch.rand(2, 3, H, W), torch.rand(2, 2, 3, H, W), make_K(H, W, 2)
+    out = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+
+    # The loss is exactly the objective on the clean images with the predicted geometry.
+    clean = clean_loss(model, out, tgt, ctx, K)
+    torch.testing.assert_close(out.loss.total, clean.total)
+    torch.testing.assert_close(out.warped, model.warp_contexts(ctx, out.depth, out.T_ctx_tgt, K))
+
+    # ... while the pose net did see patched inputs: without patches its output differs.
+    model.noise_patches = None
+    unpatched = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+    assert not torch.allclose(unpatched.T_ctx_tgt, out.T_ctx_tgt)
+    # Evaluation never applies them.
+    model.noise_patches = build_sfm_model(cfg).noise_patches
+    model.eval()
+    with torch.no_grad():
+        eval_a = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+        eval_b = model(tgt, ctx, K, generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(eval_a.T_ctx_tgt, eval_b.T_ctx_tgt)
+
+
+@pytest.mark.parametrize("detach", [True, False])
+def test_detach_depth_controls_gradient_from_pose_into_depth_net(detach: bool) -> None:
+    model = build_sfm_model(small_config(f"pose_net.detach_depth={str(detach).lower()}"))
+    model.train()
+    model.noise_patches = None
+    out = model(torch.rand(1, 3, 64, 64), torch.rand(1, 2, 3, 64, 64), make_K(64, 64))
+    grads = torch.autograd.grad(
+        out.T_ctx_tgt.sum(), list(model.depth_net.parameters()), allow_unused=True
+    )
+    reaches = any(g is not None and bool(g.abs().sum() > 0) for g in grads)
+    assert reaches is (not detach)
+
+
+def test_color_jitter_changes_network_inputs_not_loss_targets() -> None:
+    cfg = small_config(
+        "loss.automask=false",
+        "augment.noise_patches.enabled=false",
+        "augment.color_jitter.probability=1.0",
+    )
+    model = build_sfm_model(cfg)
+    model.train()
+    tgt, ctx, K = torch.rand(1, 3, 64, 64), torch.rand(1, 2, 3, 64, 64), make_K(64, 64)
+    jittered = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+    model.color_jitter = None
+    plain = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+    assert not torch.allclose(jittered.disps[0], plain.disps[0])  # the nets saw other pixels
+    torch.testing.assert_close(jittered.loss.total, clean_loss(model, jittered, tgt, ctx, K).total)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("two_stream", [True, False])
+def test_overfit_one_batch_halves_photometric_loss(two_stream: bool) -> None:
+    # 80 steps on one rendered (t-1, t, t+1) sample: the photometric loss can only fall by
+    # more than half if gradients flow through depth, pose and the warp together. Noise
+    # patches and jitter are off (they are regularisers, not part of what is being proven).
+    cfg = small_config(
+        f"pose_net.two_stream={str(two_stream).lower()}",
+        "augment.noise_patches.enabled=false",
+        "augment.color_jitter.enabled=false",
+        "depth_net.width_mult=0.5",
+        "pose_net.width_mult=0.5",
+    )
+    cfg = dataclasses.replace(
+        cfg, optim=dataclasses.replace(cfg.optim, lr_depth=5e-4, lr_pose=5e-4)
+    )
+    torch.manual_seed(0)
+    model = build_sfm_model(cfg)
+    model.train()
+    optimizer = build_optimizer(cfg, model)
+    batch = wall_and_ground_triplet(64, 96)
+    generator = torch.Generator().manual_seed(0)
+    losses = []
+    for step in range(80):
+        out = model(batch["rgb_tgt"], batch["rgb_ctx"], batch["K"], generator=generator)
+        optimizer.zero_grad()
+        out.loss.total.backward()
+        if step == 0:
+            for net in (model.depth_net, model.pose_net):
+                assert all(p.grad is not None for p in net.parameters())
+                assert sum(float(p.grad.abs().sum()) for p in net.parameters()) > 0
+        optimizer.step()
+        losses.append(out.loss.photometric.item())
+    first, last = losses[0], min(losses[-5:])
+    assert last < 0.5 * first, f"photometric loss {first:.4f} -> {last:.4f}"
