@@ -1,0 +1,85 @@
+"""Benchmarks: measure, print, and record the results in BENCHMARKS.md with their command.
+
+    python jobs/benchmark.py model [--presets paper cpu] [--repeats 3]
+    python jobs/benchmark.py synth [--quick]
+
+Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
+markers), so re-running one benchmark never loses another's numbers. Numbers that are
+compared are measured side by side in one run, as ratios where possible.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import re
+import shlex
+import sys
+from pathlib import Path
+
+import torch
+
+BENCHMARKS_MD = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
+HEADER = "# Benchmarks\n\nEvery section is written by `jobs/benchmark.py`; its command is given.\n"
+
+
+def machine_line() -> str:
+    return (
+        f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} "
+        f"({torch.get_num_threads()} threads), Python {platform.python_version()}"
+    )
+
+
+def write_section(
+    name: str, title: str, body: str, command: str, path: Path = BENCHMARKS_MD
+) -> None:
+    """Replace (or append) the section ``name`` of BENCHMARKS.md."""
+    today = datetime.date.today().isoformat()
+    section = (
+        f"<!-- bench:{name} -->\n## {title}\n\n"
+        f"Command: `{command}`  \nMeasured {today} on {machine_line()}.\n\n"
+        f"{body.strip()}\n<!-- /bench:{name} -->"
+    )
+    text = path.read_text() if path.exists() else HEADER
+    pattern = re.compile(rf"<!-- bench:{name} -->.*?<!-- /bench:{name} -->", re.S)
+    if pattern.search(text):
+        text = pattern.sub(lambda _: section, text)
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    path.write_text(text.rstrip("\n") + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = parser.add_subparsers(dest="name", required=True)
+    model = sub.add_parser("model", help="training-step time, memory, warp+loss share")
+    model.add_argument("--presets", nargs="+", default=["paper", "cpu"])
+    model.add_argument("--repeats", type=int, default=3, help="timed steps per measurement")
+    synth = sub.add_parser("synth", help="synthetic world rendering speed")
+    synth.add_argument("--quick", action="store_true")
+    for p in (model, synth):
+        p.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args(argv)
+    command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+
+    if args.name == "model":
+        from jobs.bench_model import benchmark_model
+
+        title, body = "Training step (model)", benchmark_model(args.presets, args.repeats)
+    else:
+        from jobs.bench_synth import benchmark_synth
+
+        title, body = "Synthetic world rendering (synth)", benchmark_synth(args.quick)
+    print(body)
+    if not args.no_write:
+        write_section(args.name, title, body, command)
+        print(f"\nwritten to {BENCHMARKS_MD}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
