@@ -37,6 +37,7 @@ format: setup
 bench: setup
 	$(PY) jobs/benchmark.py model
 	$(PY) jobs/benchmark.py synth
+	$(PY) jobs/benchmark.py metrics
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

@@ -25,9 +25,11 @@ from typing import Any
 import torch
 
 from models.depth_net import normalize_image
+from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
 from pipeline.runtime import tune_cpu_allocator
+from pipeline.train_loop import train_step
 
 # A KITTI-like field of view for the benchmark's intrinsics (normalised as in monodepth2).
 FX_NORMALISED, FY_NORMALISED = 0.58, 1.92
@@ -72,11 +74,10 @@ def _measure(preset: str, repeats: int, tuned_allocator: bool) -> dict[str, Any]
     generator = torch.Generator().manual_seed(0)
     baseline_mb = _rss_mb()
 
+    batch = Batch(rgb_tgt=tgt, rgb_ctx=ctx, K=K)
+
     def step() -> None:
-        out = model(tgt, ctx, K, generator=generator)
-        optimizer.zero_grad(set_to_none=True)
-        out.loss.total.backward()
-        optimizer.step()
+        train_step(model, optimizer, batch, generator=generator)
 
     def networks() -> None:
         disps = model.depth_net(tgt)

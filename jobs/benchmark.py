@@ -2,6 +2,7 @@
 
     python jobs/benchmark.py model [--presets paper cpu] [--repeats 3]
     python jobs/benchmark.py synth [--quick]
+    python jobs/benchmark.py metrics
 
 Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
 markers), so re-running one benchmark never loses another's numbers. Numbers that are
@@ -61,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     model.add_argument("--repeats", type=int, default=3, help="timed steps per measurement")
     synth = sub.add_parser("synth", help="synthetic world rendering speed")
     synth.add_argument("--quick", action="store_true")
-    for p in (model, synth):
+    metrics = sub.add_parser("metrics", help="time to compute every odometry metric (seq 00)")
+    for p in (model, synth, metrics):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -70,10 +72,14 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_model import benchmark_model
 
         title, body = "Training step (model)", benchmark_model(args.presets, args.repeats)
-    else:
+    elif args.name == "synth":
         from jobs.bench_synth import benchmark_synth
 
         title, body = "Synthetic world rendering (synth)", benchmark_synth(args.quick)
+    else:
+        from jobs.bench_metrics import benchmark_metrics
+
+        title, body = "Odometry metrics (metrics)", benchmark_metrics()
     print(body)
     if not args.no_write:
         write_section(args.name, title, body, command)

@@ -23,6 +23,9 @@ from typing import Any, Literal
 
 _FROZEN = {"frozen": True, "slots": True, "kw_only": True}
 
+# SSIM's 3x3 reflection-padded statistics need at least 3 pixels per side.
+MIN_IMAGE_SIDE = 3
+
 
 @dataclass(**_FROZEN)
 class DataConfig:
@@ -267,8 +270,8 @@ def _merge(into: dict[str, Any], keys: list[str], value: Any) -> None:
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Cross-field checks that types alone cannot express; raises ``ValueError``."""
     problems = []
-    if cfg.data.height < 2 or cfg.data.width < 2:
-        problems.append("data.height and data.width must be at least 2")
+    if cfg.data.height < MIN_IMAGE_SIDE or cfg.data.width < MIN_IMAGE_SIDE:
+        problems.append(f"data.height and data.width must be at least {MIN_IMAGE_SIDE}")
     if 0 in cfg.data.context_offsets or not cfg.data.context_offsets:
         problems.append("data.context_offsets must be non-empty and non-zero")
     if not 0 < cfg.depth_net.min_depth < cfg.depth_net.max_depth:
