@@ -17,13 +17,11 @@ from __future__ import annotations
 
 import multiprocessing
 import resource
-import statistics
-import time
-from collections.abc import Callable
 from typing import Any
 
 import torch
 
+from jobs.benchmark import median_seconds
 from models.depth_net import normalize_image
 from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_sfm_model
@@ -45,17 +43,6 @@ def _rss_mb() -> float:
 
 # Untimed steps first: the heap grows and oneDNN picks kernels during the first steps.
 WARMUP_STEPS = 2
-
-
-def _median_seconds(fn: Callable[[], None], repeats: int) -> float:
-    for _ in range(WARMUP_STEPS):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _measure(preset: str, repeats: int, tuned_allocator: bool) -> dict[str, Any]:
@@ -112,9 +99,9 @@ def _measure(preset: str, repeats: int, tuned_allocator: bool) -> dict[str, Any]
         loss, _, _ = model.objective(tgt, ctx, K, disps, T, generator)
         loss.total.backward()
 
-    t_step = _median_seconds(step, repeats)
-    t_networks = _median_seconds(networks, repeats)
-    t_warp_loss = _median_seconds(warp_and_loss, repeats)
+    t_step = median_seconds(step, repeats=repeats, warmup=WARMUP_STEPS)
+    t_networks = median_seconds(networks, repeats=repeats, warmup=WARMUP_STEPS)
+    t_warp_loss = median_seconds(warp_and_loss, repeats=repeats, warmup=WARMUP_STEPS)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {
         "preset": preset,
