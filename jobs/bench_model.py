@@ -26,7 +26,7 @@ from models.depth_net import normalize_image
 from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
-from pipeline.runtime import tune_cpu_allocator
+from pipeline.runtime import tune_cpu_runtime
 from pipeline.train_loop import train_step
 
 # A KITTI-like field of view for the benchmark's intrinsics (normalised as in monodepth2).
@@ -45,9 +45,9 @@ def _rss_mb() -> float:
 WARMUP_STEPS = 2
 
 
-def _measure(preset: str, repeats: int, tuned_allocator: bool) -> dict[str, Any]:
-    if tuned_allocator and not tune_cpu_allocator():
-        raise RuntimeError("could not tune the allocator (not glibc?)")
+def _measure(preset: str, repeats: int, tuned_runtime: bool) -> dict[str, Any]:
+    if tuned_runtime and not all(tune_cpu_runtime().values()):
+        raise RuntimeError("could not tune the CPU runtime (not glibc? not x86?)")
     torch.manual_seed(0)
     cfg = load_config(preset)
     model = build_sfm_model(cfg)
@@ -105,7 +105,7 @@ def _measure(preset: str, repeats: int, tuned_allocator: bool) -> dict[str, Any]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {
         "preset": preset,
-        "allocator": "tuned" if tuned_allocator else "glibc default",
+        "runtime": "tuned" if tuned_runtime else "default",
         "batch": B,
         "size": f"{H}x{W}",
         "step": t_step,
@@ -126,14 +126,14 @@ def benchmark_model(presets: list[str], repeats: int) -> str:
             with context.Pool(1) as pool:
                 rows.append(pool.apply(_measure, (preset, repeats, tuned)))
     lines = [
-        "| preset | allocator | batch | size | params (M) | step fwd+bwd+Adam (s) | "
+        "| preset | CPU runtime | batch | size | params (M) | step fwd+bwd+Adam (s) | "
         "networks only (s) | warp + loss (s) | warp + loss share | outside networks share | "
         "peak RSS (MB) | step peak above setup (MB) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['preset']} | {r['allocator']} | {r['batch']} | {r['size']} | "
+            f"| {r['preset']} | {r['runtime']} | {r['batch']} | {r['size']} | "
             f"{r['params_m']:.1f} | {r['step']:.3f} | {r['networks']:.3f} | "
             f"{r['warp_loss']:.3f} | {r['warp_loss'] / r['step']:.1%} | "
             f"{1 - r['networks'] / r['step']:.1%} | {r['peak_mb']:.0f} | "
@@ -142,19 +142,20 @@ def benchmark_model(presets: list[str], repeats: int) -> str:
     notes = [
         "",
         f"Medians of {repeats} steps after {WARMUP_STEPS} warm-up steps, each row in a fresh "
-        "process, random images, the preset's augmentation on. *tuned* allocator = "
-        "`pipeline.runtime.tune_cpu_allocator()` (glibc keeps freed blocks instead of "
-        "re-mmapping them every step), which CPU training uses. *warp + loss share* = "
-        "`SfMModel.objective` forward+backward on leaf tensors / full step; "
+        "process, random images, the preset's augmentation on. *tuned* CPU runtime = "
+        "`pipeline.runtime.tune_cpu_runtime()` (glibc keeps freed blocks instead of "
+        "re-mmapping them every step; denormals flush to zero), which CPU training uses. "
+        "*warp + loss share* = `SfMModel.objective` forward+backward on leaf tensors / full "
+        "step; "
         "*outside networks share* = 1 - (networks-only step / full step), which also counts "
         "augmentation. Target: warp + loss under 25 % of the step at the `paper` preset.",
     ]
     for r in rows:
-        if r["preset"] == "paper" and r["allocator"] == "tuned":
+        if r["preset"] == "paper" and r["runtime"] == "tuned":
             share = r["warp_loss"] / r["step"]
             verdict = "met" if share < 0.25 else "NOT met"
             notes.append(
-                f"\nPaper preset (tuned allocator, as training runs): warp + loss is "
+                f"\nPaper preset (tuned runtime, as training runs): warp + loss is "
                 f"{share:.1%} of the step: target {verdict}."
             )
     return "\n".join(lines + notes)

@@ -123,7 +123,11 @@ def cpu_preset() -> TrainConfig:
     """Small enough to learn on 2 CPU cores: 128x128, half-width networks, batch 4.
 
     The learning-rate schedule keeps the paper's shape (halve at 40 % of training); patch
-    sides scale with the resolution automatically (32-40 px at 128x128).
+    sides scale with the resolution automatically (32-40 px at 128x128). Smoothness weight
+    1e-3 (monodepth2) instead of the paper's 0.1: in `python jobs/demo.py` (300 steps on
+    synthetic KITTI-path sequences, 2026-12-14) 0.1 flattened depth to a constant (held-out
+    abs rel 0.665 = the constant baseline) while 1e-3 reached 0.618. One short trial, to be
+    settled by the learning benchmark's ablation.
     """
     return TrainConfig(
         preset="cpu",
@@ -131,6 +135,7 @@ def cpu_preset() -> TrainConfig:
         data=DataConfig(height=128, width=128),
         depth_net=DepthNetConfig(width_mult=0.5),
         pose_net=PoseNetConfig(width_mult=0.5),
+        loss=LossConfig(smoothness_weight=1e-3),
         optim=OptimConfig(batch_size=4, epochs=20, lr_step_epochs=8),
     )
 

@@ -1,4 +1,9 @@
-"""Process-level tuning for CPU training.
+"""Process-level tuning for CPU training: ``tune_cpu_runtime()`` once per process.
+
+Denormal floats (magnitudes below ~1e-38) take a slow microcode path on x86. Early in
+training, Adam's second moments and the gradients of flat image regions (sky) fall into that
+range, and whole steps slowed down 10-50x on the synthetic sequences; flushing them to zero
+changes nothing measurable in the optimisation and removes the stall.
 
 glibc's default allocator serves each large tensor (anything over its dynamic mmap
 threshold) with a fresh ``mmap`` and returns it to the kernel on free, so every training step
@@ -13,6 +18,8 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import logging
+
+import torch
 
 logger = logging.getLogger(__name__)
 
@@ -41,3 +48,8 @@ def tune_cpu_allocator() -> bool:
     if not ok:
         logger.warning("mallopt refused the allocator settings; CPU steps will be slower")
     return ok
+
+
+def tune_cpu_runtime() -> dict[str, bool]:
+    """Apply every CPU-side tuning of this module; returns which ones took effect."""
+    return {"allocator": tune_cpu_allocator(), "flush_denormal": torch.set_flush_denormal(True)}

@@ -38,6 +38,8 @@ def test_cpu_preset_is_small() -> None:
     assert cfg.data.height * cfg.data.width <= 128 * 128
     assert cfg.depth_net.width_mult == 0.5 and cfg.pose_net.width_mult == 0.5
     assert cfg.preset == "cpu"
+    assert cfg.loss.smoothness_weight == 1e-3  # see cpu_preset's docstring
+    assert cfg.loss.ssim_weight == 0.85 and cfg.augment.noise_patches.coverage == (0.2, 0.4)
 
 
 def test_configs_are_frozen_and_slotted() -> None:
