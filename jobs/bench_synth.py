@@ -5,8 +5,16 @@
 
 from __future__ import annotations
 
-import platform
 import sys
+from pathlib import Path
+
+if __package__ in (None, ""):
+    # Run as `python jobs/NAME.py`: Python put jobs/ first on sys.path, where jobs/ingest.py
+    # would shadow the ingest package. Put the repository root there instead (it is also where
+    # `ray job submit --working-dir .` unpacks the code, installed or not).
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+import platform
 import tempfile
 import time
 

@@ -3,6 +3,7 @@
     python jobs/benchmark.py model [--presets paper cpu] [--repeats 3]
     python jobs/benchmark.py synth [--quick]
     python jobs/benchmark.py metrics
+    python jobs/benchmark.py dedup [--quick]
 
 Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
 markers), so re-running one benchmark never loses another's numbers. Numbers that are
@@ -11,6 +12,15 @@ compared are measured side by side in one run, as ratios where possible.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):
+    # Run as `python jobs/NAME.py`: Python put jobs/ first on sys.path, where jobs/ingest.py
+    # would shadow the ingest package. Put the repository root there instead (it is also where
+    # `ray job submit --working-dir .` unpacks the code, installed or not).
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
 import argparse
 import datetime
 import os
@@ -18,10 +28,8 @@ import platform
 import re
 import shlex
 import statistics
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import torch
 
@@ -78,7 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     synth = sub.add_parser("synth", help="synthetic world rendering speed")
     synth.add_argument("--quick", action="store_true")
     metrics = sub.add_parser("metrics", help="time to compute every odometry metric (seq 00)")
-    for p in (model, synth, metrics):
+    dedup = sub.add_parser("dedup", help="JPEG payload dedup: calibration sweep and speed")
+    dedup.add_argument("--quick", action="store_true")
+    for p in (model, synth, metrics, dedup):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -91,10 +101,14 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_synth import benchmark_synth
 
         title, body = "Synthetic world rendering (synth)", benchmark_synth(args.quick)
-    else:
+    elif args.name == "metrics":
         from jobs.bench_metrics import benchmark_metrics
 
         title, body = "Odometry metrics (metrics)", benchmark_metrics()
+    else:
+        from jobs.bench_dedup import benchmark_dedup
+
+        title, body = "Ingest dedup: calibration and speed (dedup)", benchmark_dedup(args.quick)
     print(body)
     if not args.no_write:
         write_section(args.name, title, body, command)

@@ -18,11 +18,18 @@ another first step: chain its ``T_{i+1}_i`` predictions with
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):
+    # Run as `python jobs/NAME.py`: Python put jobs/ first on sys.path, where jobs/ingest.py
+    # would shadow the ingest package. Put the repository root there instead (it is also where
+    # `ray job submit --working-dir .` unpacks the code, installed or not).
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
 import argparse
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 

@@ -171,3 +171,14 @@ def test_overfit_one_batch_halves_photometric_loss(two_stream: bool) -> None:
         losses.append(out.loss.photometric.item())
     first, last = losses[0], min(losses[-5:])
     assert last < 0.5 * first, f"photometric loss {first:.4f} -> {last:.4f}"
+
+
+def test_inference_helpers_match_the_training_forward() -> None:
+    model = build_sfm_model(small_config())
+    model.eval()
+    tgt, ctx, K = torch.rand(1, 3, 64, 64), torch.rand(1, 2, 3, 64, 64), make_K(64, 64)
+    with torch.no_grad():
+        out = model(tgt, ctx, K)
+        depth = model.predict_depth(tgt)
+    torch.testing.assert_close(depth, out.depth)
+    assert float(depth.min()) >= 0.1 and float(depth.max()) <= 100.0  # the minmax range
