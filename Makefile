@@ -38,6 +38,7 @@ bench: setup
 	$(PY) jobs/benchmark.py model
 	$(PY) jobs/benchmark.py synth
 	$(PY) jobs/benchmark.py metrics
+	$(PY) jobs/benchmark.py dedup
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

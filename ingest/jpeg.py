@@ -1,0 +1,270 @@
+"""JPEG bytes without decoding: payload size, dimensions and structural checks; one encoder.
+
+The dedup rule of the paper thresholds "the difference of JPEG payload size" between frames.
+The payload here is the entropy-coded scan data: for every SOS (start of scan) segment, the
+bytes from the end of its header to the marker that ends the scan, counting the stuffed
+``0xFF 0x00`` pairs and any ``RSTn`` restart markers inside it (a fixed number per image
+size, so they cancel in a size difference). Everything else (APPn/EXIF, COM, quantisation and
+Huffman tables, frame header) is skipped by its length field, so metadata that changes from
+frame to frame (timestamps, GPS in EXIF, maker notes) never shows up as "motion". Progressive
+JPEGs have several scans; their payloads add up. Bytes after EOI are ignored.
+
+Parsing reads the headers and searches the entropy-coded data for its end marker; it decodes
+no pixels. Bad input raises ``JpegError`` with a short machine-friendly ``reason`` (one of
+``REASONS``), never another exception.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+# Why a byte string is not a usable JPEG (JpegError.reason).
+REASON_EMPTY = "empty"  # zero bytes
+REASON_NOT_JPEG = "not_jpeg"  # does not start with SOI (FF D8): another format named .jpg
+REASON_TRUNCATED = "truncated"  # ends before EOI: inside a segment or inside the scan data
+REASON_BAD_MARKER = "bad_marker"  # no 0xFF where a marker must be, or a reserved/misplaced code
+REASON_BAD_SEGMENT = "bad_segment"  # a length field or frame/scan header that is inconsistent
+REASON_NO_SCAN = "no_scan"  # reaches EOI without a frame header and at least one scan
+REASON_UNDECODABLE = "undecodable"  # structurally sound, but OpenCV cannot decode it
+REASONS = (
+    REASON_EMPTY,
+    REASON_NOT_JPEG,
+    REASON_TRUNCATED,
+    REASON_BAD_MARKER,
+    REASON_BAD_SEGMENT,
+    REASON_NO_SCAN,
+    REASON_UNDECODABLE,
+)
+
+# Marker codes (the byte after 0xFF), ITU-T T.81 table B.1.
+EOI, SOS, TEM = 0xD9, 0xDA, 0x01
+# Frame headers: SOF0-SOF15 minus DHT (C4), JPG (C8) and DAC (CC), which share the range.
+SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+PROGRESSIVE_SOF = frozenset({0xC2, 0xC6, 0xCA})
+# Codes followed by a 2-byte length: C0-CF (SOFn, DHT, JPG, DAC), DA-DF (SOS, DQT, DNL, DRI,
+# DHP, EXP), E0-EF (APPn), F0-FD (JPGn extensions), FE (COM).
+LENGTH_MARKERS = frozenset(range(0xC0, 0xD0)) | frozenset(range(SOS, 0xFF))
+SOF_FIXED_BYTES = 8  # length(2) + precision(1) + height(2) + width(2) + components(1)
+SOS_FIXED_BYTES = 6  # length(2) + components(1) + Ss, Se, Ah/Al (3)
+MAX_SCAN_COMPONENTS = 4
+
+# End of an entropy-coded scan: 0xFF followed by anything but a stuffed 0x00 or an RSTn
+# (D0-D7). A regex search runs in C over the scan (about 2.5 GB/s here), twice as fast as a
+# Python loop over bytes.find(b"\xff") hits, which stops at every stuffed byte (~1 in 200).
+_SCAN_END = re.compile(rb"\xff[^\x00\xd0-\xd7]")
+
+
+class JpegError(ValueError):
+    """Bytes that are not a usable JPEG.
+
+    Attributes:
+        reason: one of ``REASONS`` (stable, for manifests and counters).
+        message: what is wrong, for humans.
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(f"{reason}: {message}")
+        self.reason = reason
+        self.message = message
+
+
+@dataclass(frozen=True, slots=True)
+class JpegInfo:
+    """What the headers and scans of one JPEG say, read without decoding.
+
+    Attributes:
+        width, height: image size in pixels (from the frame header).
+        components: colour components (1 grey, 3 YCbCr).
+        progressive: whether the frame is progressive (several scans).
+        num_scans: SOS segments before EOI.
+        payload_bytes: entropy-coded scan bytes, summed over scans (see the module docstring).
+    """
+
+    width: int
+    height: int
+    components: int
+    progressive: bool
+    num_scans: int
+    payload_bytes: int
+
+
+def _u16(data: bytes, pos: int) -> int:
+    return (data[pos] << 8) | data[pos + 1]
+
+
+def _check_start(data: bytes) -> None:
+    if not data:
+        raise JpegError(REASON_EMPTY, "zero bytes")
+    if data[:2] != b"\xff\xd8":
+        raise JpegError(REASON_NOT_JPEG, f"no SOI marker: starts with {data[:4].hex()}")
+
+
+def _next_marker(data: bytes, pos: int) -> tuple[int, int]:
+    """(marker code, position after it) of the marker at ``pos``, skipping 0xFF fill bytes."""
+    end = len(data)
+    if pos >= end:
+        raise JpegError(REASON_TRUNCATED, f"ends at byte {end} before EOI")
+    if data[pos] != 0xFF:
+        raise JpegError(REASON_BAD_MARKER, f"byte {pos} is {data[pos]:#04x}, expected a marker")
+    pos += 1
+    while pos < end and data[pos] == 0xFF:  # T.81 B.1.1.2: any number of fill bytes
+        pos += 1
+    if pos >= end:
+        raise JpegError(REASON_TRUNCATED, f"ends at byte {end} inside a marker")
+    return data[pos], pos + 1
+
+
+def _segment_error(data: bytes, code: int, pos: int) -> JpegError:
+    """The error for a segment of marker ``code`` whose length field at ``pos`` is unusable."""
+    if pos + 2 > len(data):
+        return JpegError(REASON_TRUNCATED, f"ends inside the length of marker {code:#04x}")
+    length = _u16(data, pos)
+    if length < 2:
+        return JpegError(REASON_BAD_SEGMENT, f"marker {code:#04x} at {pos - 2}: length {length}")
+    return JpegError(REASON_TRUNCATED, f"segment {code:#04x} of {length} bytes runs past the end")
+
+
+def _frame_header(data: bytes, pos: int, end: int) -> tuple[int, int, int]:
+    """(width, height, components) of the SOF segment whose length field is at ``pos``."""
+    if end - pos < SOF_FIXED_BYTES:
+        raise JpegError(REASON_BAD_SEGMENT, f"frame header of {end - pos} bytes")
+    height, width, components = _u16(data, pos + 3), _u16(data, pos + 5), data[pos + 7]
+    if components == 0 or end - pos != SOF_FIXED_BYTES + 3 * components:
+        raise JpegError(
+            REASON_BAD_SEGMENT, f"frame header of {end - pos} bytes for {components} components"
+        )
+    if width == 0 or height == 0:
+        # Height 0 defers it to a DNL marker, which libjpeg (OpenCV's decoder) rejects too.
+        raise JpegError(REASON_BAD_SEGMENT, f"frame size {width}x{height}")
+    return width, height, components
+
+
+def _check_scan_header(data: bytes, pos: int, end: int) -> None:
+    """Validate the SOS header whose length field is at ``pos``."""
+    count = data[pos + 2] if end - pos > 2 else 0
+    if not 1 <= count <= MAX_SCAN_COMPONENTS or end - pos != SOS_FIXED_BYTES + 2 * count:
+        raise JpegError(
+            REASON_BAD_SEGMENT, f"scan header of {end - pos} bytes for {count} components"
+        )
+
+
+def _scan_end(data: bytes, start: int) -> int:
+    """Position of the marker that ends the entropy-coded data starting at ``start``."""
+    found = _SCAN_END.search(data, start)
+    if found is None:
+        raise JpegError(REASON_TRUNCATED, "ends inside the entropy-coded scan data")
+    return found.start()
+
+
+def _parse(data: bytes, *, scans: bool) -> tuple[int, int, int, bool, int, int]:
+    """``JpegInfo`` fields, walking the markers from SOI; stop at the first SOS unless ``scans``.
+
+    A plain tuple: building the frozen dataclass costs a third of the header walk of a small
+    file, and ``jpeg_payload_size`` needs one number.
+    """
+    _check_start(data)
+    size = len(data)
+    pos = 2
+    frame: tuple[int, int, int] | None = None
+    progressive = False
+    num_scans = payload = 0
+    while True:
+        # Inlined common case (a marker with no fill bytes, well inside the data): the header
+        # walk is a quarter of the parse time of a small frame.
+        if pos + 4 <= size and data[pos] == 0xFF and data[pos + 1] != 0xFF:
+            code = data[pos + 1]
+            pos += 2
+        else:
+            code, pos = _next_marker(data, pos)
+        if code == EOI:
+            break
+        if code == TEM:  # standalone, no length
+            continue
+        if code not in LENGTH_MARKERS:
+            # SOI again, RSTn outside a scan, 0x00 and the reserved codes 02-BF.
+            raise JpegError(REASON_BAD_MARKER, f"unexpected marker {code:#04x} at {pos - 2}")
+        end = pos + ((data[pos] << 8) | data[pos + 1]) if pos + 2 <= size else pos
+        if end < pos + 2 or end > size:
+            raise _segment_error(data, code, pos)
+        if code == SOS:
+            if frame is None:
+                raise JpegError(REASON_BAD_SEGMENT, "a scan before the frame header")
+            _check_scan_header(data, pos, end)
+            num_scans += 1
+            if not scans:
+                break
+            scan_end = _scan_end(data, end)
+            payload += scan_end - end
+            end = scan_end
+        elif code in SOF_MARKERS:
+            if frame is not None:
+                raise JpegError(REASON_BAD_SEGMENT, "a second frame header")
+            frame = _frame_header(data, pos, end)
+            progressive = code in PROGRESSIVE_SOF
+        pos = end
+    if frame is None or num_scans == 0:
+        raise JpegError(REASON_NO_SCAN, "EOI without a frame header and a scan")
+    return (*frame, progressive, num_scans, payload)
+
+
+def inspect_jpeg(data: bytes) -> JpegInfo:
+    """Parse a whole JPEG without decoding pixels: size, scans and payload bytes.
+
+    Raises:
+        JpegError: empty, not a JPEG, truncated, or structurally broken (see ``REASONS``).
+    """
+    return JpegInfo(*_parse(data, scans=True))
+
+
+def jpeg_payload_size(data: bytes) -> int:
+    """Entropy-coded scan bytes of a JPEG (metadata segments excluded), without decoding.
+
+    Raises:
+        JpegError: as ``inspect_jpeg``; a file is checked all the way to EOI.
+    """
+    return _parse(data, scans=True)[-1]
+
+
+def jpeg_dimensions(data: bytes) -> tuple[int, int]:
+    """``(width, height)`` from the frame header; reads headers only, up to the first scan.
+
+    It does not check the scan data (``jpeg_payload_size`` does): a truncated scan passes.
+
+    Raises:
+        JpegError: empty, not a JPEG, or broken/truncated before the first scan.
+    """
+    width, height, *_ = _parse(data, scans=False)
+    return width, height
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
+    """Encode an (H, W, 3) uint8 RGB image as a baseline JPEG with OpenCV (libjpeg).
+
+    Deterministic for one OpenCV build: baseline (not progressive), default Huffman tables
+    (no per-image optimisation), 4:2:0 chroma subsampling, no metadata.
+
+    Raises:
+        ValueError: wrong shape or dtype, quality outside 1..100, or an encoder failure.
+    """
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"expected (H, W, 3) uint8 RGB, got {rgb.shape} {rgb.dtype}")
+    if not 1 <= quality <= 100:
+        raise ValueError(f"JPEG quality must be in 1..100, got {quality}")
+    params = [
+        cv2.IMWRITE_JPEG_QUALITY,
+        int(quality),
+        cv2.IMWRITE_JPEG_PROGRESSIVE,
+        0,
+        cv2.IMWRITE_JPEG_OPTIMIZE,
+        0,
+        cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+        cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
+    ]
+    ok, encoded = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {rgb.shape} image as JPEG")
+    return encoded.tobytes()
