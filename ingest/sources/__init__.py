@@ -1,0 +1,86 @@
+"""Source adapters: list the sessions of an input root cheaply, read one session's frames.
+
+The ingest job calls::
+
+    refs = list_sessions("kitti-odometry", "/data/kitti/dataset")   # sorted SessionRefs
+    for ref in refs:                                                # one task per session
+        frames = list(read_session(ref, jpeg_quality=95))           # FrameRecords, time order
+
+``SOURCES`` maps the CLI names to one module per source, each with the same two functions
+(``list_sessions(root)``, ``read_session(ref, *, jpeg_quality)``); its docstring gives the
+layout, timestamp unit, intrinsics fields and ground truth it reads. Listing reads folder
+names only (no pixels, no per-frame files beyond a directory listing), so a job can fan out
+before any heavy work; ``SessionRef`` holds plain strings, so it pickles into a task.
+
+Adapters never drop a frame: an unusable one is a ``FrameRecord`` with ``rejected`` set to a
+``REASON_*`` of ``ingest.records`` and a ``detail`` naming the file. Unusable intrinsics
+(missing or invalid) are checked once per session and reject every frame of it. A root that
+is not of the named source, an unknown source, or a corrupt ground-truth file raises
+``SourceError`` (a ``ValueError``) naming the path and what was expected.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Protocol
+
+from ingest.records import FrameRecord, SessionRef
+from ingest.sources import cityscapes, kitti_odometry, kitti_raw, sessions, video
+from ingest.sources.common import SourceError
+
+MIN_JPEG_QUALITY, MAX_JPEG_QUALITY = 1, 100
+
+
+class SourceAdapter(Protocol):
+    """What every module of ``SOURCES`` provides."""
+
+    NAME: str
+    EXPECTED: str  # the layout, as named in errors
+
+    def list_sessions(self, root: str | Path) -> list[SessionRef]: ...
+
+    def read_session(self, ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]: ...
+
+
+SOURCES: dict[str, SourceAdapter] = {
+    module.NAME: module for module in (sessions, kitti_odometry, kitti_raw, cityscapes, video)
+}
+
+
+def adapter(source: str) -> SourceAdapter:
+    """The adapter of a source name; raises ``SourceError`` listing the known ones."""
+    if source not in SOURCES:
+        raise SourceError(f"unknown source {source!r}; choose one of {', '.join(sorted(SOURCES))}")
+    return SOURCES[source]
+
+
+def list_sessions(source: str, root: str | Path) -> list[SessionRef]:
+    """The sessions of ``source`` under ``root``, sorted by name (names unique in the root).
+
+    Raises:
+        SourceError: unknown source, or ``root`` is no folder of that source's layout.
+    """
+    return adapter(source).list_sessions(root)
+
+
+def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]:
+    """One session's frames in time order, index from 0, every input frame exactly once.
+
+    Args:
+        ref: a session from ``list_sessions``.
+        jpeg_quality: 1..100, for frames the adapter encodes (PNG and video sources); JPEG
+            sources pass their bytes through and ignore it.
+
+    Raises:
+        SourceError: unknown source, or corrupt ground truth in the session.
+        ValueError: ``jpeg_quality`` outside 1..100.
+    """
+    if not MIN_JPEG_QUALITY <= jpeg_quality <= MAX_JPEG_QUALITY:
+        raise ValueError(
+            f"jpeg_quality must be in {MIN_JPEG_QUALITY}..{MAX_JPEG_QUALITY}, got {jpeg_quality}"
+        )
+    return adapter(ref.source).read_session(ref, jpeg_quality=jpeg_quality)
+
+
+__all__ = ["SOURCES", "SourceAdapter", "SourceError", "adapter", "list_sessions", "read_session"]
