@@ -1,0 +1,176 @@
+"""Ingest driving footage into webdataset shards, a Parquet manifest and a JSON summary.
+
+    python jobs/ingest.py --source sessions --input DIR --out DIR [--dedup thumbnail] ...
+    ray job submit --working-dir . -- python jobs/ingest.py --source ... --out /abs/path
+
+One Ray task per session (retried on worker failure). A session whose record exists in
+``OUT/_sessions/`` is complete and skipped, so rerunning a killed or finished job resumes and
+ends with the same shards and manifest. Without ``RAY_ADDRESS`` an embedded local Ray starts.
+``--strict`` exits non-zero when any frame was rejected.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):
+    # Run as `python jobs/NAME.py`: Python put jobs/ first on sys.path, where jobs/ingest.py
+    # would shadow the ingest package. Put the repository root there instead (it is also where
+    # `ray job submit --working-dir .` unpacks the code, installed or not).
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+import argparse
+import os
+import time
+from typing import Any
+
+import ray
+
+from ingest.dedup import (
+    DEFAULT_PREFILTER_THRESHOLD,
+    DEFAULT_REL_THRESHOLD,
+    DEFAULT_THUMB_THRESHOLD,
+)
+from ingest.manifest import (
+    load_session_record,
+    save_session_record,
+    session_to_record,
+    write_manifest_and_summary,
+)
+from ingest.records import SessionRef
+from ingest.session import IngestOptions, ingest_session
+from ingest.shards import DEFAULT_MAX_BYTES_PER_SHARD, DEFAULT_MAX_SAMPLES_PER_SHARD
+from ingest.sources import SOURCES, list_sessions, read_session
+
+DEDUP_RULES = ("payload", "thumbnail")
+EXIT_REJECTIONS = 3  # --strict and some frame was rejected
+TASK_RETRIES = 3
+
+
+def _ingest_one(ref: SessionRef, out: str, options: IngestOptions) -> dict[str, Any]:
+    """Ray task body: read, ingest and record one session; returns its record."""
+    frames = list(read_session(ref, jpeg_quality=options.jpeg_quality))
+    result = ingest_session(frames, source=ref.source, root=out, options=options)
+    save_session_record(out, result)
+    return session_to_record(result)
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    width, _, height = text.lower().partition("x")
+    if not (width.isdigit() and height.isdigit()):
+        raise argparse.ArgumentTypeError(f"size must look like 320x320, got {text!r}")
+    return int(width), int(height)
+
+
+def _absolute(location: str) -> str:
+    # A Ray job's working directory is temporary: every path must be absolute.
+    return location if "://" in location else str(Path(location).resolve())
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--source", required=True, choices=sorted(SOURCES))
+    p.add_argument("--input", required=True, help="root folder of the source data")
+    p.add_argument("--out", required=True, help="output folder or URI (s3://, gs://, file://)")
+    p.add_argument(
+        "--dedup",
+        choices=DEDUP_RULES,
+        default="thumbnail",
+        help="'payload': the paper's rule alone (judged without decoding); 'thumbnail' "
+        "(default): payload pre-filter AND an unchanged 1/8-scale thumbnail, which the "
+        "calibration in BENCHMARKS.md found far more accurate on noisy footage",
+    )
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="relative JPEG payload-size difference below which a frame may be redundant "
+        f"(default {DEFAULT_REL_THRESHOLD} for --dedup payload, "
+        f"{DEFAULT_PREFILTER_THRESHOLD} as the thumbnail rule's pre-filter)",
+    )
+    p.add_argument(
+        "--thumb-threshold",
+        type=float,
+        default=DEFAULT_THUMB_THRESHOLD,
+        help="changed-pixel fraction of the thumbnail below which a frame is redundant",
+    )
+    p.add_argument("--max-gap-s", type=float, default=0.5, help="no snippet spans a longer gap")
+    p.add_argument("--resize", type=_parse_size, default=None, help="store at WxH (re-encode)")
+    p.add_argument("--jpeg-quality", type=int, default=95, help="for encoding PNG/video/resized")
+    p.add_argument("--shard-samples", type=int, default=DEFAULT_MAX_SAMPLES_PER_SHARD)
+    p.add_argument("--shard-bytes", type=int, default=DEFAULT_MAX_BYTES_PER_SHARD)
+    p.add_argument("--val-fraction", type=float, default=0.1, help="share of whole sessions")
+    p.add_argument("--workers", type=int, default=os.cpu_count(), help="local Ray CPUs")
+    p.add_argument("--strict", action="store_true", help="exit non-zero on any rejection")
+    args = p.parse_args(argv)
+    out, source_root = _absolute(args.out), _absolute(args.input)
+    thumbnail_check = args.dedup == "thumbnail"
+    if args.threshold is None:
+        args.threshold = DEFAULT_PREFILTER_THRESHOLD if thumbnail_check else DEFAULT_REL_THRESHOLD
+    options = IngestOptions(
+        rel_threshold=args.threshold,
+        thumbnail_check=thumbnail_check,
+        thumb_threshold=args.thumb_threshold,
+        max_gap_s=args.max_gap_s,
+        resize=args.resize,
+        jpeg_quality=args.jpeg_quality,
+        max_samples_per_shard=args.shard_samples,
+        max_bytes_per_shard=args.shard_bytes,
+        val_fraction=args.val_fraction,
+    )
+    refs = list_sessions(args.source, source_root)
+    records = {ref.name: load_session_record(out, ref.name) for ref in refs}
+    todo = [ref for ref in refs if records[ref.name] is None]
+    print(
+        f"ingest: {len(refs)} sessions in {source_root}, {len(refs) - len(todo)} already "
+        f"complete in {out}",
+        file=sys.stderr,
+    )
+
+    if todo:
+        if "RAY_ADDRESS" in os.environ:
+            ray.init()
+        else:
+            ray.init(num_cpus=args.workers, include_dashboard=False)
+        task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_ingest_one)
+        pending = {task.remote(ref, out, options): ref for ref in todo}
+        start, frames = time.perf_counter(), 0
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            ref = pending.pop(done[0])
+            records[ref.name] = ray.get(done[0])
+            frames += len(records[ref.name]["rows"])
+            elapsed = time.perf_counter() - start
+            finished = len(todo) - len(pending)
+            eta = elapsed / finished * len(pending)
+            print(
+                f"  [{finished}/{len(todo)}] {ref.name}: {frames / elapsed:.0f} frames/s, "
+                f"ETA {eta:.0f} s",
+                file=sys.stderr,
+            )
+        ray.shutdown()
+
+    parameters = {"source": args.source, "input": source_root, **vars(options)}
+    summary = write_manifest_and_summary(out, list(records.values()), parameters)
+    print(
+        f"{'session':<32} {'split':<6} {'frames':>7} {'kept':>6} {'redund.':>7} "
+        f"{'reject.':>7} {'samples':>7}"
+    )
+    for name, s in summary["sessions"].items():
+        print(
+            f"{name:<32} {s['split']:<6} {s['frames']:>7} {s['kept']:>6} {s['redundant']:>7} "
+            f"{s['rejected']:>7} {s['samples']:>7}"
+        )
+    print(
+        f"total: {summary['frames']} frames, {summary['kept']} kept, {summary['redundant']} "
+        f"redundant, {summary['rejected']} rejected, {summary['samples']} samples; "
+        f"digest {summary['digest'][:16]}; manifest and summary in {out}"
+    )
+    return EXIT_REJECTIONS if args.strict and summary["rejected"] else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

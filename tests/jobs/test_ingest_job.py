@@ -1,0 +1,215 @@
+"""jobs/ingest.py for real: a local Ray cluster, real shards, kill-and-rerun.
+
+Marked ``ray``: each test starts Ray (in-process, or a head node it stops again).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import webdataset as wds
+
+from ingest.synthetic import SynthConfig, write_dataset
+from jobs import ingest as ingest_job
+
+REPO = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.ray
+CREEP_M = 0.15
+
+
+@pytest.fixture(scope="module")
+def sessions_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Six synthetic fleet sessions with stops, and one broken frame file."""
+    root = tmp_path_factory.mktemp("fleet")
+    config = SynthConfig(
+        num_sequences=6,
+        num_frames=70,
+        width=128,
+        height=96,
+        seed=5,
+        path="procedural",
+        stop_every_s=0.5,
+        stop_duration_s=1.5,
+        num_movers=0,
+    )
+    write_dataset(config, "sessions", root)
+    first_session = sorted(p for p in root.iterdir() if p.is_dir())[0]
+    frame = sorted(first_session.rglob("*.jpg"))[5]
+    frame.write_bytes(frame.read_bytes()[: len(frame.read_bytes()) // 2])  # truncated JPEG
+    return root
+
+
+def ground_truth(root: Path) -> tuple[set[str], dict[str, np.ndarray]]:
+    """Frames that did not move since the previous one, and every frame's camera position."""
+    standing, positions = set(), {}
+    for gt_file in root.glob("*/ground_truth.jsonl"):
+        for line in gt_file.read_text().splitlines():
+            entry = json.loads(line)
+            path = str(gt_file.parent / entry["image"])
+            positions[path] = np.array(entry["T_world_cam"]).reshape(3, 4)[:, 3]
+            if entry["moved"] is False:
+                standing.add(path)
+    return standing, positions
+
+
+def input_frames(root: Path) -> set[str]:
+    return {str(p) for p in root.rglob("*.jpg")}
+
+
+def run_in_process(monkeypatch: pytest.MonkeyPatch, source: Path, out: Path, *extra: str) -> int:
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # loopback only
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    return ingest_job.main(
+        [
+            "--source",
+            "sessions",
+            "--input",
+            str(source),
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--shard-samples",
+            "8",
+            *extra,
+        ]
+    )
+
+
+def test_ingest_job_accounts_for_every_frame_and_reruns_identically(
+    sessions_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "out"
+    assert run_in_process(monkeypatch, sessions_root, out) == 0
+    manifest = pq.read_table(out / "manifest.parquet").to_pylist()
+    # Every input frame exactly once.
+    paths = [row["source_path"] for row in manifest]
+    assert sorted(paths) == sorted(input_frames(sessions_root))
+    fates = [row["fate"] for row in manifest]
+    assert fates.count("rejected") == 1
+    rejected = next(row for row in manifest if row["fate"] == "rejected")
+    assert rejected["reason"] == "truncated"
+    # Redundant frames are the standing ones (ground truth: moved == false) or frames that
+    # crept less than CREEP_M since the last kept frame while braking or starting (10 cm at
+    # 10 Hz is walking pace: a near-duplicate, which is what dedup is for).
+    standing, positions = ground_truth(sessions_root)
+    last_kept: dict[str, np.ndarray] = {}
+    redundant = set()
+    for row in manifest:
+        position = positions[row["source_path"]]
+        if row["fate"] == "kept":
+            last_kept[row["session"]] = position
+        elif row["fate"] == "redundant":
+            redundant.add(row["source_path"])
+            crept = np.linalg.norm(position - last_kept[row["session"]])
+            assert row["source_path"] in standing or crept < CREEP_M, (row, crept)
+    assert standing, "the fixture should contain stops"
+    assert len(redundant & standing) >= 0.9 * len(standing)
+
+    summary = json.loads((out / "summary.json").read_text())
+    shards = [out / s["name"] for s in summary["shards"]]
+    samples = list(wds.WebDataset([str(s) for s in shards], shardshuffle=False).decode("rgb8"))
+    assert len(samples) == summary["samples"] == sum(s["num_samples"] for s in summary["shards"])
+    assert {s["__key__"] for s in samples} == {r["key"] for r in manifest if r["key"]}
+    assert all(s["cur.jpg"].shape == (96, 128, 3) for s in samples)
+    assert not list(out.rglob("*.tmp"))
+
+    # A rerun skips every session and rewrites the same manifest and summary.
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert run_in_process(monkeypatch, sessions_root, out) == 0
+    after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert before == after
+    # --strict turns the rejection into a failure.
+    assert run_in_process(monkeypatch, sessions_root, out, "--strict") == ingest_job.EXIT_REJECTIONS
+
+
+@pytest.fixture
+def ray_head():
+    """A loopback Ray head node for jobs started as separate processes; stopped afterwards."""
+    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    ray = str(Path(sys.executable).with_name("ray"))
+    # Short: Ray's Unix socket paths live under it and must stay within 107 characters.
+    temp_dir = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))
+    try:
+        subprocess.run(
+            [
+                ray,
+                "start",
+                "--head",
+                "--num-cpus",
+                "2",
+                "--node-ip-address",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--include-dashboard",
+                "false",
+                "--disable-usage-stats",
+                f"--temp-dir={temp_dir}",
+            ],
+            check=True,
+            env=env,
+            capture_output=True,
+            timeout=120,
+        )
+        address = (temp_dir / "ray_current_cluster").read_text().strip()
+        yield dict(env, RAY_ADDRESS=address)
+    finally:
+        subprocess.run([ray, "stop", "--force"], env=env, capture_output=True, timeout=120)
+        shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+def test_killed_job_reruns_to_the_same_output(
+    sessions_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, ray_head: dict
+) -> None:
+    reference = tmp_path / "reference"
+    assert run_in_process(monkeypatch, sessions_root, reference) == 0
+
+    out = tmp_path / "out"
+    command = [
+        sys.executable,
+        str(REPO / "jobs" / "ingest.py"),
+        "--source",
+        "sessions",
+        "--input",
+        str(sessions_root),
+        "--out",
+        str(out),
+        "--shard-samples",
+        "8",
+    ]
+    job = subprocess.Popen(
+        command, env=ray_head, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.monotonic() + 120
+    while not list(out.glob("_sessions/*.json")) and time.monotonic() < deadline:
+        if job.poll() is not None:
+            break
+        time.sleep(0.05)
+    job.send_signal(signal.SIGKILL)
+    job.wait(timeout=30)
+    completed = len(list(out.glob("_sessions/*.json")))
+    assert completed < 6, "the job finished before it could be killed"
+    assert not (out / "manifest.parquet").exists()
+    time.sleep(2)  # let Ray reap the dead driver's workers
+
+    rerun = subprocess.run(command, env=ray_head, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"{completed} already complete" in rerun.stderr
+    for name in ("manifest.parquet", "summary.json"):
+        assert (out / name).read_bytes() == (reference / name).read_bytes()
+    for shard in reference.rglob("*.tar"):
+        assert (out / shard.relative_to(reference)).read_bytes() == shard.read_bytes()
+    assert not list(out.rglob("*.tmp"))
+    shutil.rmtree(out)
