@@ -70,7 +70,7 @@ class _BlockMean(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        return _box3(_box3(x, -2), -1) / 9.0
+        return _box3(_box3(x, -2), -1).div_(9.0)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
@@ -90,20 +90,18 @@ def block_stats(image: torch.Tensor) -> BlockStats:
 
 def block_mean_adjoint(grad: torch.Tensor) -> torch.Tensor:
     """Adjoint of ``block_mean``: ``<block_mean(x), g> == <x, block_mean_adjoint(g)>``."""
-    return _box3(_box3(grad, -2, adjoint=True), -1, adjoint=True) / 9.0
+    return _box3(_box3(grad, -2, adjoint=True), -1, adjoint=True).div_(9.0)
 
 
-def _ssim_parts(
-    x: torch.Tensor, y: torch.Tensor, y_stats: BlockStats
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """SSIM and its factors ``S = (n1 n2) / (d1 d2)`` for (..., C, H, W) inputs."""
+def _ssim_parts(x: torch.Tensor, y: torch.Tensor, y_stats: BlockStats) -> tuple[torch.Tensor, ...]:
+    """SSIM, its factors ``S = (n1 n2) / (d1 d2)`` and ``mu_x``, for (..., C, H, W) inputs."""
     x_stats = block_stats(x)
     mu_xy = x_stats.mean * y_stats.mean
     n1 = 2 * mu_xy + SSIM_C1
     n2 = 2 * (block_mean(x * y) - mu_xy) + SSIM_C2
     d1 = x_stats.mean * x_stats.mean + y_stats.mean * y_stats.mean + SSIM_C1
     d2 = x_stats.var + y_stats.var + SSIM_C2
-    return n1 * n2 / (d1 * d2), n1, n2, d1, d2
+    return n1 * n2 / (d1 * d2), n1, n2, d1, d2, x_stats.mean
 
 
 def ssim(x: torch.Tensor, y: torch.Tensor, *, y_stats: BlockStats | None = None) -> torch.Tensor:
@@ -137,25 +135,25 @@ class _SSIMDissimilarity(torch.autograd.Function):
         ctx, x: torch.Tensor, y: torch.Tensor, y_mean: torch.Tensor, y_var: torch.Tensor
     ) -> torch.Tensor:
         y_stats = BlockStats(y_mean, y_var)
-        S, n1, n2, d1, d2 = _ssim_parts(x, y, y_stats)
-        ctx.save_for_backward(x, y, y_mean, S, n1, n2, d1, d2)
-        return ((1.0 - S) / 2.0).clamp(0.0, 1.0)
+        S, n1, n2, d1, d2, mu_x = _ssim_parts(x, y, y_stats)
+        ctx.save_for_backward(x, y, y_mean, mu_x, S, n1, n2, d1, d2)
+        return ((1.0 - S) / 2.0).clamp_(0.0, 1.0)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
-        x, y, y_mean, S, n1, n2, d1, d2 = ctx.saved_tensors
-        mu_x = block_mean(x)
+        x, y, y_mean, mu_x, S, n1, n2, d1, d2 = ctx.saved_tensors
+        # Element-wise passes dominate on CPU, so intermediates are reused in place.
         # d clamp((1 - S) / 2) / dS: -1/2 inside the clamp range, 0 where it saturates.
-        g = torch.where((S > -1.0) & (S < 1.0), -0.5 * grad, torch.zeros_like(grad))
-        gS = g * S
-        d_mu = 2 * gS * (y_mean * (1 / n1 - 1 / n2) - mu_x * (1 / d1 - 1 / d2))
-        d_exx = -gS / d2
-        d_exy = 2 * gS / n2
-        grad_x = (
-            block_mean_adjoint(d_mu)
-            + 2 * x * block_mean_adjoint(d_exx)
-            + y * block_mean_adjoint(d_exy)
-        )
+        gS = torch.where((S > -1.0) & (S < 1.0), grad, torch.zeros_like(grad)).mul_(S)
+        gS.mul_(-0.5)
+        inv_n2, inv_d2 = n2.reciprocal(), d2.reciprocal()
+        d_mu = (n1.reciprocal().sub_(inv_n2)).mul_(y_mean)
+        d_mu.sub_(d1.reciprocal().sub_(inv_d2).mul_(mu_x)).mul_(gS).mul_(2.0)
+        d_exx = inv_d2.mul_(gS).neg_()
+        d_exy = inv_n2.mul_(gS).mul_(2.0)
+        grad_x = block_mean_adjoint(d_mu)
+        grad_x.add_(block_mean_adjoint(d_exx).mul_(x).mul_(2.0))
+        grad_x.add_(block_mean_adjoint(d_exy).mul_(y))
         return grad_x, None, None, None
 
 
