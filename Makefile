@@ -39,6 +39,7 @@ bench: setup
 	$(PY) jobs/benchmark.py synth
 	$(PY) jobs/benchmark.py metrics
 	$(PY) jobs/benchmark.py dedup
+	$(PY) jobs/benchmark.py ingest
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

@@ -4,6 +4,7 @@
     python jobs/benchmark.py synth [--quick]
     python jobs/benchmark.py metrics
     python jobs/benchmark.py dedup [--quick]
+    python jobs/benchmark.py ingest [--quick]
 
 Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
 markers), so re-running one benchmark never loses another's numbers. Numbers that are
@@ -88,7 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     metrics = sub.add_parser("metrics", help="time to compute every odometry metric (seq 00)")
     dedup = sub.add_parser("dedup", help="JPEG payload dedup: calibration sweep and speed")
     dedup.add_argument("--quick", action="store_true")
-    for p in (model, synth, metrics, dedup):
+    ingest = sub.add_parser("ingest", help="ingest throughput vs tar, OpenCV, 1 vs 2 workers")
+    ingest.add_argument("--quick", action="store_true")
+    for p in (model, synth, metrics, dedup, ingest):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -105,10 +108,14 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_metrics import benchmark_metrics
 
         title, body = "Odometry metrics (metrics)", benchmark_metrics()
-    else:
+    elif args.name == "dedup":
         from jobs.bench_dedup import benchmark_dedup
 
         title, body = "Ingest dedup: calibration and speed (dedup)", benchmark_dedup(args.quick)
+    else:
+        from jobs.bench_ingest import benchmark_ingest
+
+        title, body = "Ingest throughput (ingest)", benchmark_ingest(args.quick)
     print(body)
     if not args.no_write:
         write_section(args.name, title, body, command)
