@@ -80,8 +80,6 @@ def benchmark_synth(quick: bool) -> str:
     finally:
         cv2.setNumThreads(threads)
     header = [
-        "## Synthetic world (`python jobs/synth.py`)",
-        "",
         f"One process, one OpenCV thread (= one core); procedural path with stops, 3 moving "
         f"cars, 1x colour sampling with prefiltered textures. Target: >= {TARGET_FPS_320:.0f} "
         "frames/s per core at 320x320. "
