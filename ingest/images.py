@@ -1,4 +1,4 @@
-"""Resizing at ingest: one decode, one resize, one encode, intrinsics scaled with the image.
+"""Image sizes and resizing at ingest: one decode, one resize, one encode, K scaled with it.
 
 The intrinsics rule is the one of ``models.geometry.scale_intrinsics`` (pixel-area
 resampling maps pixel centres ``u -> (u + 0.5) s - 0.5``), restated here in numpy because
@@ -7,8 +7,23 @@ resampling maps pixel centres ``u -> (u + 0.5) s - 0.5``), restated here in nump
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
+
+_SIZE_PATTERN = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """Parse ``"WxH"`` (for example ``"1242x375"``) into ``(width, height)``."""
+    match = _SIZE_PATTERN.match(text)
+    if match is None:
+        raise ValueError(f"size must look like WIDTHxHEIGHT, for example 320x320; got {text!r}")
+    width, height = int(match.group(1)), int(match.group(2))
+    if width < 2 or height < 2:
+        raise ValueError(f"image size must be at least 2x2 pixels, got {text!r}")
+    return width, height
 
 
 def scale_intrinsics_np(K: np.ndarray, scale_x: float, scale_y: float) -> np.ndarray:

@@ -32,6 +32,7 @@ from ingest.dedup import (
     DEFAULT_REL_THRESHOLD,
     DEFAULT_THUMB_THRESHOLD,
 )
+from ingest.images import parse_size
 from ingest.manifest import (
     load_session_record,
     save_session_record,
@@ -57,10 +58,10 @@ def _ingest_one(ref: SessionRef, out: str, options: IngestOptions) -> dict[str, 
 
 
 def _parse_size(text: str) -> tuple[int, int]:
-    width, _, height = text.lower().partition("x")
-    if not (width.isdigit() and height.isdigit()):
-        raise argparse.ArgumentTypeError(f"size must look like 320x320, got {text!r}")
-    return int(width), int(height)
+    try:
+        return parse_size(text)
+    except ValueError as error:  # argparse shows ArgumentTypeError messages verbatim
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _absolute(location: str) -> str:

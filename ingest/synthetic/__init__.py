@@ -22,7 +22,8 @@ seeds), ``layouts`` (the five on-disk writers), ``dataset`` (parallel generation
 ``progress``.
 """
 
-from ingest.synthetic.camera import Camera, camera_for_size, parse_size
+from ingest.images import parse_size
+from ingest.synthetic.camera import Camera, camera_for_size
 from ingest.synthetic.dataset import SequenceInfo, write_dataset, write_sequence
 from ingest.synthetic.layouts import LAYOUTS
 from ingest.synthetic.paths import (

@@ -9,7 +9,6 @@ the camera-frame direction has z = 1, so the ray parameter ``t`` of a hit *is* i
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,8 +21,6 @@ NEAR_M = 0.05  # nearest visible surface
 # Rendered surfaces end here (farther is sky). Below 65535 / 256 m, so KITTI's 16-bit depth
 # PNGs represent every rendered depth.
 MAX_DEPTH_M = 250.0
-
-_SIZE_PATTERN = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,14 +114,3 @@ def camera_for_size(width: int, height: int, *, focal_px: float | None = None) -
     return Camera(
         width=width, height=height, fx=focal, fy=focal, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0
     )
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """Parse ``"WxH"`` (for example ``"1242x375"``) into ``(width, height)``."""
-    match = _SIZE_PATTERN.match(text)
-    if match is None:
-        raise ValueError(f"size must look like WIDTHxHEIGHT, for example 320x320; got {text!r}")
-    width, height = int(match.group(1)), int(match.group(2))
-    if width < 2 or height < 2:
-        raise ValueError(f"image size must be at least 2x2 pixels, got {text!r}")
-    return width, height
