@@ -1,0 +1,160 @@
+"""Training batches from ingest's webdataset shards, decoded off the training thread.
+
+Distributed contract (ECOSYSTEM.md #10-#15): every rank reads a disjoint share of the shards
+(rank r takes shards r, r + world, ...) and resamples it with replacement, so the stream never
+runs dry, and ``with_epoch`` cuts it to exactly ``num_batches`` batches per rank per epoch.
+All ranks therefore take the same number of steps whatever the shard sizes, which DDP needs
+(an uneven count deadlocks the all-reduce until the gloo timeout). The number of batches comes
+from ingest's ``summary.json`` (``batches_per_epoch``).
+
+Each DataLoader worker decodes JPEGs with OpenCV (one thread each), resizes to the network
+size with ``INTER_AREA`` and scales the intrinsics with ``models.geometry.scale_intrinsics``
+(the same half-pixel rule as everywhere else). Samples follow ``ingest.schema``; the batch
+follows ``pipeline.batch.Batch``.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+import webdataset as wds
+
+from ingest.schema import CONTEXT_OFFSETS, decode_sample
+from models.geometry import scale_intrinsics
+from pipeline.batch import Batch
+
+DEFAULT_SHUFFLE_BUFFER = 256
+SHUFFLE_INITIAL = 64
+SEED_STRIDE = 1000  # rank * SEED_STRIDE + worker: one independent stream per loader worker
+# sample_to_tensors stacks the shard's (prev, next) frames as the contexts, in this order.
+assert CONTEXT_OFFSETS == (-1, 1)
+
+
+def batches_per_epoch(num_samples: int, *, world_size: int, batch_size: int) -> int:
+    """Steps per rank per epoch: every sample about once per epoch over all ranks."""
+    steps = num_samples // (world_size * batch_size)
+    if steps < 1:
+        raise ValueError(
+            f"{num_samples} samples cannot fill one batch of {batch_size} on each "
+            f"of {world_size} ranks"
+        )
+    return steps
+
+
+def shard_urls(shards_root: str | Path, split: str) -> tuple[list[str], int]:
+    """Shard paths of a split and its sample count, from ingest's ``summary.json``."""
+    root = Path(shards_root)
+    summary_path = root / "summary.json"
+    if not summary_path.is_file():
+        raise ValueError(f"{summary_path} does not exist: is {root} an ingest output folder?")
+    summary = json.loads(summary_path.read_text())
+    shards = [s for s in summary["shards"] if s["split"] == split and s["num_samples"] > 0]
+    if not shards:
+        raise ValueError(
+            f"{root} has no '{split}' shards (summary.json lists "
+            f"{sorted({s['split'] for s in summary['shards']})})"
+        )
+    return [str(root / s["name"]) for s in shards], sum(s["num_samples"] for s in shards)
+
+
+def decode_rgb(data: bytes, size: tuple[int, int]) -> np.ndarray:
+    """JPEG bytes -> (H, W, 3) float32 RGB in [0, 1] at ``size = (width, height)``."""
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError("a shard frame does not decode as JPEG")
+    if (image.shape[1], image.shape[0]) != size:
+        shrinking = size[0] * size[1] < image.shape[0] * image.shape[1]
+        image = cv2.resize(
+            image, size, interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
+        )
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
+
+
+def sample_to_tensors(sample: dict[str, Any], *, height: int, width: int) -> dict[str, Any]:
+    """One raw webdataset sample -> network-size tensors.
+
+    Returns:
+        ``rgb_tgt`` (3, H, W), ``rgb_ctx`` (2, 3, H, W) in ``CONTEXT_OFFSETS`` order, ``K``
+        (3, 3) float32 at (H, W), and ``key``.
+    """
+    members = {k: v for k, v in sample.items() if not k.startswith("__")}
+    stored = decode_sample(members)
+    frames = [
+        torch.from_numpy(decode_rgb(j, (width, height))).permute(2, 0, 1) for j in stored.jpegs
+    ]  # prev, cur, next: each (3, H, W)
+    K = scale_intrinsics(
+        torch.as_tensor(stored.K, dtype=torch.float64), width / stored.width, height / stored.height
+    ).float()
+    return {
+        "rgb_tgt": frames[1],
+        "rgb_ctx": torch.stack([frames[0], frames[2]]),
+        "K": K,
+        "key": sample["__key__"],
+    }
+
+
+def collate(samples: Sequence[dict[str, Any]]) -> Batch:
+    return Batch(
+        rgb_tgt=torch.stack([s["rgb_tgt"] for s in samples]),
+        rgb_ctx=torch.stack([s["rgb_ctx"] for s in samples]),
+        K=torch.stack([s["K"] for s in samples]),
+    )
+
+
+def _worker_seed(rank: int) -> int:
+    info = torch.utils.data.get_worker_info()
+    return rank * SEED_STRIDE + (info.id if info is not None else 0)
+
+
+def _init_worker(_: int) -> None:
+    cv2.setNumThreads(1)  # the loader's parallelism is its worker processes
+
+
+def make_train_loader(
+    urls: Sequence[str],
+    *,
+    rank: int,
+    world_size: int,
+    batch_size: int,
+    num_batches: int,
+    height: int,
+    width: int,
+    num_workers: int,
+    seed: int,
+    shuffle_buffer: int = DEFAULT_SHUFFLE_BUFFER,
+) -> wds.WebLoader:
+    """An endless, seeded loader yielding exactly ``num_batches`` ``Batch``es per epoch.
+
+    Raises:
+        ValueError: fewer shards than ranks (a rank would have nothing to read).
+    """
+    if len(urls) < world_size:
+        raise ValueError(
+            f"{len(urls)} shards cannot be split over {world_size} ranks; ingest "
+            "with smaller shards (--shard-samples) or use fewer workers"
+        )
+    own = list(urls[rank::world_size])
+    pipeline = wds.DataPipeline(
+        wds.ResampledShards(
+            own, seed=seed, deterministic=True, worker_seed=functools.partial(_worker_seed, rank)
+        ),
+        wds.tarfile_to_samples(),
+        wds.shuffle(shuffle_buffer, initial=min(SHUFFLE_INITIAL, shuffle_buffer), seed=seed),
+        wds.map(functools.partial(sample_to_tensors, height=height, width=width)),
+        wds.batched(batch_size, collation_fn=collate, partial=False),
+    )
+    loader = wds.WebLoader(
+        pipeline,
+        batch_size=None,
+        num_workers=num_workers,
+        worker_init_fn=_init_worker if num_workers else None,
+        persistent_workers=num_workers > 0,
+    )
+    return loader.with_epoch(num_batches)
