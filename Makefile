@@ -40,6 +40,7 @@ bench: setup
 	$(PY) jobs/benchmark.py metrics
 	$(PY) jobs/benchmark.py dedup
 	$(PY) jobs/benchmark.py ingest
+	$(PY) jobs/benchmark.py loader
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

@@ -5,6 +5,7 @@
     python jobs/benchmark.py metrics
     python jobs/benchmark.py dedup [--quick]
     python jobs/benchmark.py ingest [--quick]
+    python jobs/benchmark.py loader [--quick]
 
 Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
 markers), so re-running one benchmark never loses another's numbers. Numbers that are
@@ -91,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     dedup.add_argument("--quick", action="store_true")
     ingest = sub.add_parser("ingest", help="ingest throughput vs tar, OpenCV, 1 vs 2 workers")
     ingest.add_argument("--quick", action="store_true")
-    for p in (model, synth, metrics, dedup, ingest):
+    loader = sub.add_parser("loader", help="shard loader samples/s vs training at cpu preset")
+    loader.add_argument("--quick", action="store_true")
+    for p in (model, synth, metrics, dedup, ingest, loader):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -112,10 +115,14 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_dedup import benchmark_dedup
 
         title, body = "Ingest dedup: calibration and speed (dedup)", benchmark_dedup(args.quick)
-    else:
+    elif args.name == "ingest":
         from jobs.bench_ingest import benchmark_ingest
 
         title, body = "Ingest throughput (ingest)", benchmark_ingest(args.quick)
+    else:
+        from jobs.bench_loader import benchmark_loader
+
+        title, body = "Shard loader vs training (loader)", benchmark_loader(args.quick)
     print(body)
     if not args.no_write:
         write_section(args.name, title, body, command)

@@ -1,0 +1,136 @@
+"""Loader throughput against what training consumes, at the ``cpu`` preset, side by side.
+
+Synthetic fleet sessions (320x320 JPEGs) are ingested into shards, then measured on the same
+shards: the shard loader alone (decode, resize to 128x128, K scaling, batching) with 1 and 2
+worker processes, and single-process training steps of the ``cpu`` preset fed by that loader.
+Target (issue 5): the loader delivers at least 3x the samples/s that training consumes.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from ingest.manifest import save_session_record, session_to_record, write_manifest_and_summary
+from ingest.session import IngestOptions, ingest_session
+from ingest.sources import list_sessions, read_session
+from ingest.synthetic import SynthConfig, write_dataset
+from pipeline.build import build_optimizer, build_sfm_model
+from pipeline.config import load_config
+from pipeline.dataset import make_train_loader, shard_urls
+from pipeline.runtime import tune_cpu_runtime
+from pipeline.train_loop import train_step
+
+TARGET_RATIO = 3.0
+JPEG_QUALITY = 95
+
+
+def _make_shards(root: Path, sessions: int, frames: int) -> Path:
+    write_dataset(
+        SynthConfig(
+            num_sequences=sessions,
+            num_frames=frames,
+            width=320,
+            height=320,
+            seed=7,
+            path="procedural",
+            num_movers=1,
+        ),
+        "sessions",
+        root / "src",
+        workers=2,
+    )
+    out = root / "shards"
+    options = IngestOptions(
+        rel_threshold=0.02,
+        thumbnail_check=True,
+        thumb_threshold=0.075,
+        max_gap_s=0.5,
+        resize=None,
+        jpeg_quality=JPEG_QUALITY,
+        max_samples_per_shard=16,
+        max_bytes_per_shard=1 << 30,
+        val_fraction=0.0,
+    )
+    records = []
+    for ref in list_sessions("sessions", root / "src"):
+        result = ingest_session(
+            list(read_session(ref, jpeg_quality=JPEG_QUALITY)),
+            source="sessions",
+            root=str(out),
+            options=options,
+        )
+        save_session_record(str(out), result)
+        records.append(session_to_record(result))
+    write_manifest_and_summary(str(out), records, {})
+    return out
+
+
+def _samples_per_second(loader, num_batches: int, batch_size: int) -> float:
+    iterator = iter(loader)
+    next(iterator)  # workers started, first batch decoded: not part of the rate
+    start = time.perf_counter()
+    count = sum(1 for _ in iterator)
+    assert count == num_batches - 1
+    return count * batch_size / (time.perf_counter() - start)
+
+
+def benchmark_loader(quick: bool) -> str:
+    tune_cpu_runtime()
+    cfg = load_config("cpu")
+    batch, height, width = cfg.optim.batch_size, cfg.data.height, cfg.data.width
+    num_batches = 10 if quick else 30
+    with tempfile.TemporaryDirectory(prefix="bench_loader_") as tmp:
+        out = _make_shards(Path(tmp), 2 if quick else 4, 40 if quick else 60)
+        urls, _ = shard_urls(out, "train")
+
+        def loader(workers: int):
+            return make_train_loader(
+                urls,
+                rank=0,
+                world_size=1,
+                batch_size=batch,
+                num_batches=num_batches,
+                height=height,
+                width=width,
+                num_workers=workers,
+                seed=0,
+            )
+
+        rates = {
+            workers: _samples_per_second(loader(workers), num_batches, batch) for workers in (1, 2)
+        }
+        torch.manual_seed(0)
+        model = build_sfm_model(cfg)
+        optimizer = build_optimizer(cfg, model)
+        generator = torch.Generator().manual_seed(0)
+        batches = list(loader(2))
+        for b in batches[:2]:  # warm-up: kernel selection, heap growth
+            train_step(model, optimizer, b, generator=generator)
+        start = time.perf_counter()
+        for b in batches[2:]:
+            train_step(model, optimizer, b, generator=generator)
+        train_rate = (len(batches) - 2) * batch / (time.perf_counter() - start)
+
+    lines = [
+        f"`cpu` preset: batch {batch}, {height}x{width} network input from 320x320 shard JPEGs; "
+        f"{num_batches} batches per measurement; training single-process (2 threads).",
+        "",
+        "| what | samples/s |",
+        "|---|---|",
+        f"| loader, 1 worker process | {rates[1]:.1f} |",
+        f"| loader, 2 worker processes | {rates[2]:.1f} |",
+        f"| training (train_step) | {train_rate:.1f} |",
+        "",
+    ]
+    ratio = rates[2] / train_rate
+    verdict = "met" if ratio >= TARGET_RATIO else "NOT met"
+    lines.append(
+        f"Loader (2 workers) / training = {ratio:.1f}x, target >= {TARGET_RATIO:.0f}x: "
+        f"{verdict}. The loader here competes with nothing; during training its "
+        "workers share the 2 cores with the step."
+    )
+    return "\n".join(lines)
