@@ -14,9 +14,8 @@ from pathlib import Path
 
 import torch
 
-from ingest.manifest import save_session_record, session_to_record, write_manifest_and_summary
-from ingest.session import IngestOptions, ingest_session
-from ingest.sources import list_sessions, read_session
+from ingest.run import ingest_sequential
+from ingest.session import IngestOptions
 from ingest.synthetic import SynthConfig, write_dataset
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
@@ -55,17 +54,7 @@ def _make_shards(root: Path, sessions: int, frames: int) -> Path:
         max_bytes_per_shard=1 << 30,
         val_fraction=0.0,
     )
-    records = []
-    for ref in list_sessions("sessions", root / "src"):
-        result = ingest_session(
-            list(read_session(ref, jpeg_quality=JPEG_QUALITY)),
-            source="sessions",
-            root=str(out),
-            options=options,
-        )
-        save_session_record(str(out), result)
-        records.append(session_to_record(result))
-    write_manifest_and_summary(str(out), records, {})
+    ingest_sequential("sessions", root / "src", str(out), options)
     return out
 
 

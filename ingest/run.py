@@ -1,0 +1,35 @@
+"""Ingest a whole source in this process, session after session (no Ray).
+
+For small data, tests and benchmarks; ``jobs/ingest.py`` runs the same per-session work as
+Ray tasks. Completed sessions are skipped exactly as in the job.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ingest.manifest import (
+    load_session_record,
+    save_session_record,
+    session_to_record,
+    write_manifest_and_summary,
+)
+from ingest.session import IngestOptions, ingest_session
+from ingest.sources import list_sessions, read_session
+
+
+def ingest_sequential(
+    source: str, input_root: str | Path, out: str, options: IngestOptions
+) -> dict[str, Any]:
+    """Ingest every session of ``input_root`` into ``out``; returns the summary."""
+    records = []
+    for ref in list_sessions(source, input_root):
+        record = load_session_record(out, ref.name)
+        if record is None:
+            frames = list(read_session(ref, jpeg_quality=options.jpeg_quality))
+            result = ingest_session(frames, source=source, root=out, options=options)
+            save_session_record(out, result)
+            record = session_to_record(result)
+        records.append(record)
+    return write_manifest_and_summary(out, records, {"source": source, **vars(options)})
