@@ -7,6 +7,11 @@ One Ray task per session (retried on worker failure). A session whose record exi
 ``OUT/_sessions/`` is complete and skipped, so rerunning a killed or finished job resumes and
 ends with the same shards and manifest. Without ``RAY_ADDRESS`` an embedded local Ray starts.
 ``--strict`` exits non-zero when any frame was rejected.
+
+The finished ingest is logged as an mlflow run (params, counts and keep ratios, the dataset
+digest, summary and manifest as artifacts) in experiment ``--experiment`` of ``--mlflow-uri``
+(default ``$MLFLOW_TRACKING_URI``, else a sqlite store under ``data/mlflow/``); ``--no-mlflow``
+skips it.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from ingest.dedup import (
 )
 from ingest.images import parse_size
 from ingest.manifest import (
+    MANIFEST_FILE,
     load_session_record,
     save_session_record,
     session_to_record,
@@ -106,7 +112,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--val-fraction", type=float, default=0.1, help="share of whole sessions")
     p.add_argument("--workers", type=int, default=os.cpu_count(), help="local Ray CPUs")
     p.add_argument("--strict", action="store_true", help="exit non-zero on any rejection")
+    p.add_argument(
+        "--mlflow-uri",
+        default=None,
+        help="tracking store (default: $MLFLOW_TRACKING_URI, else sqlite under data/mlflow/)",
+    )
+    p.add_argument("--no-mlflow", action="store_true", help="log no mlflow run")
+    p.add_argument("--experiment", default="ingest", help="mlflow experiment of the run")
     args = p.parse_args(argv)
+    tracking_uri = None
+    if not args.no_mlflow:
+        # Imported here, not at the top: Ray workers import this module to unpickle
+        # _ingest_one and need no mlflow; --no-mlflow never loads it either.
+        from pipeline import tracking
+
+        try:
+            tracking_uri = tracking.resolve_tracking_uri(args.mlflow_uri)
+            # Before Ray starts: an unreachable server fails fast, and a fresh sqlite store is
+            # created once here rather than raced by several processes (ECOSYSTEM #26).
+            tracking.init_store(tracking_uri)
+        except (ValueError, tracking.TrackingStoreUnreachableError) as error:
+            p.error(str(error))
     out, source_root = _absolute(args.out), _absolute(args.input)
     thumbnail_check = args.dedup == "thumbnail"
     if args.threshold is None:
@@ -170,6 +196,16 @@ def main(argv: list[str] | None = None) -> int:
         f"redundant, {summary['rejected']} rejected, {summary['samples']} samples; "
         f"digest {summary['digest'][:16]}; manifest and summary in {out}"
     )
+    if tracking_uri is not None:
+        run_id = tracking.log_ingest_run(
+            summary,
+            f"{out.rstrip('/')}/{MANIFEST_FILE}",
+            out,
+            uri=tracking_uri,
+            experiment=args.experiment,
+        )
+        print(f"mlflow: run {run_id} in experiment {args.experiment!r} at {tracking_uri}")
+        print(f"dashboard: {tracking.dashboard_command(tracking_uri)}")
     return EXIT_REJECTIONS if args.strict and summary["rejected"] else 0
 
 

@@ -19,6 +19,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import webdataset as wds
+from mlflow.tracking import MlflowClient
 
 from ingest.synthetic import SynthConfig, write_dataset
 from jobs import ingest as ingest_job
@@ -91,7 +92,8 @@ def test_ingest_job_accounts_for_every_frame_and_reruns_identically(
     sessions_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     out = tmp_path / "out"
-    assert run_in_process(monkeypatch, sessions_root, out) == 0
+    mlflow_uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    assert run_in_process(monkeypatch, sessions_root, out, "--mlflow-uri", mlflow_uri) == 0
     manifest = pq.read_table(out / "manifest.parquet").to_pylist()
     # Every input frame exactly once.
     paths = [row["source_path"] for row in manifest]
@@ -124,14 +126,19 @@ def test_ingest_job_accounts_for_every_frame_and_reruns_identically(
     assert {s["__key__"] for s in samples} == {r["key"] for r in manifest if r["key"]}
     assert all(s["cur.jpg"].shape == (96, 128, 3) for s in samples)
     assert not list(out.rglob("*.tmp"))
+    client = MlflowClient(mlflow_uri)
+    (run,) = client.search_runs([client.get_experiment_by_name("ingest").experiment_id])
+    assert run.data.tags["dataset_digest"] == summary["digest"]
+    assert "manifest.parquet" in {a.path for a in client.list_artifacts(run.info.run_id)}
 
     # A rerun skips every session and rewrites the same manifest and summary.
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    assert run_in_process(monkeypatch, sessions_root, out) == 0
+    assert run_in_process(monkeypatch, sessions_root, out, "--no-mlflow") == 0
     after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert before == after
     # --strict turns the rejection into a failure.
-    assert run_in_process(monkeypatch, sessions_root, out, "--strict") == ingest_job.EXIT_REJECTIONS
+    strict = run_in_process(monkeypatch, sessions_root, out, "--strict", "--no-mlflow")
+    assert strict == ingest_job.EXIT_REJECTIONS
 
 
 @pytest.fixture
@@ -174,7 +181,7 @@ def test_killed_job_reruns_to_the_same_output(
     sessions_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, ray_head: dict
 ) -> None:
     reference = tmp_path / "reference"
-    assert run_in_process(monkeypatch, sessions_root, reference) == 0
+    assert run_in_process(monkeypatch, sessions_root, reference, "--no-mlflow") == 0
 
     out = tmp_path / "out"
     command = [
@@ -188,6 +195,7 @@ def test_killed_job_reruns_to_the_same_output(
         str(out),
         "--shard-samples",
         "8",
+        "--no-mlflow",
     ]
     job = subprocess.Popen(
         command, env=ray_head, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL

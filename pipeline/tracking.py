@@ -1,0 +1,461 @@
+"""mlflow tracking: store resolution, one-time store setup, a single-writer run API, ingest runs.
+
+This is the only module that imports mlflow (``tests/test_layering.py``). Jobs resolve the
+tracking URI on the driver, call :func:`init_store` before any Ray worker starts, and log
+through a :class:`Tracker` (or a :class:`NullTracker` for ``--no-mlflow``).
+
+The embedded default store is an absolute sqlite database under ``<repo>/data/mlflow/``
+(git-ignored), with artifacts beside it. Never ``./mlruns``: the file store raises in
+mlflow 3.18, and mlflow's own default ``sqlite:///mlflow.db`` is relative to the CWD, which is
+temporary in a Ray job (ECOSYSTEM #25).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shlex
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+import warnings
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+import pyarrow.fs as pafs
+from mlflow.data.dataset_source_registry import resolve_dataset_source
+from mlflow.data.meta_dataset import MetaDataset
+from mlflow.entities import DatasetInput, InputTag, Metric, Param, RunTag
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_STORE_DIR = REPO_ROOT / "data" / "mlflow"
+DEFAULT_DB_FILE = "mlflow.db"
+ARTIFACTS_DIR = "artifacts"  # beside the sqlite file, for every sqlite store
+TRACKING_URI_ENV = "MLFLOW_TRACKING_URI"
+SQLITE_PREFIX = "sqlite:///"
+HTTP_SCHEMES = ("http", "https")
+HEALTH_PATH = "/health"
+HEALTH_TIMEOUT_S = 5.0
+DASHBOARD_HOST = "127.0.0.1"
+DASHBOARD_PORT = 5000
+
+# mlflow 3.18 limits (mlflow/utils/validation.py): exceeding them makes the store raise.
+MAX_PARAMS_TAGS_PER_BATCH = 100
+MAX_METRICS_PER_BATCH = 1000
+MAX_PARAM_VALUE_CHARS = 6000
+MAX_TAG_VALUE_CHARS = 8000
+MAX_DATASET_DIGEST_CHARS = 36
+
+RUN_FINISHED, RUN_FAILED, RUN_RUNNING = "FINISHED", "FAILED", "RUNNING"
+DATASET_CONTEXT_TAG = "mlflow.data.context"  # what mlflow.log_input(context=...) sets
+INGEST_CONTEXT = "ingest"
+SUMMARY_FILE = "summary.json"  # ingest.manifest.SUMMARY_FILE (pipeline may not import it)
+INGEST_COUNTS = ("frames", "kept", "redundant", "rejected", "samples")
+
+# Characters mlflow accepts in param and metric keys on POSIX (validate_param_and_metric_name).
+_KEY_UNSAFE = re.compile(r"[^/\w.\- :]")
+# One path component of a key: no slash (it would nest) and no colon (Windows rejects it).
+_COMPONENT_UNSAFE = re.compile(r"[^A-Za-z0-9_.\- ]")
+_FILE_STORE_HINT = "use an absolute sqlite:////abs/path/mlflow.db or an http(s) server"
+
+
+class TrackingStoreUnreachableError(RuntimeError):
+    """The tracking server did not answer its health check."""
+
+
+# --- store resolution and setup ------------------------------------------------------------
+
+
+# Where `ray job submit --working-dir` unpacks the code: a store there vanishes with the job.
+RAY_WORKING_DIR_MARKER = "runtime_resources"
+
+
+def default_tracking_uri() -> str:
+    """The embedded store: ``sqlite:////<repo>/data/mlflow/mlflow.db``.
+
+    Raises:
+        ValueError: the code runs from a Ray job's temporary working_dir copy, where the
+            embedded store would be deleted with the job (ECOSYSTEM #22).
+    """
+    if RAY_WORKING_DIR_MARKER in DEFAULT_STORE_DIR.parts:
+        raise ValueError(
+            f"this code runs from a Ray job's temporary working_dir "
+            f"({DEFAULT_STORE_DIR.parent.parent}); set {TRACKING_URI_ENV} (an "
+            "absolute sqlite://// path or a tracking server) so runs are kept"
+        )
+    return f"{SQLITE_PREFIX}{DEFAULT_STORE_DIR / DEFAULT_DB_FILE}"
+
+
+def resolve_tracking_uri(explicit: str | None = None) -> str:
+    """``explicit``, else ``$MLFLOW_TRACKING_URI``, else the embedded default store.
+
+    A relative sqlite path is made absolute against the current directory now, because a Ray
+    job's CWD is temporary (ECOSYSTEM #25). File-store locations are refused: mlflow 3.18
+    raises on them anyway, later and less clearly.
+    """
+    uri = explicit or os.environ.get(TRACKING_URI_ENV) or default_tracking_uri()
+    if _is_file_store(uri):
+        raise ValueError(f"{uri!r} is an mlflow file store, which 3.18 refuses: {_FILE_STORE_HINT}")
+    path = sqlite_path(uri)
+    if path is not None and not path.is_absolute():
+        query = uri.partition("?")[2]
+        uri = f"{SQLITE_PREFIX}{path.resolve()}" + (f"?{query}" if query else "")
+    return uri
+
+
+def _is_file_store(uri: str) -> bool:
+    scheme = urlparse(uri).scheme
+    return scheme == "file" or (scheme == "" and uri.startswith(("/", "./", "../", "mlruns")))
+
+
+def sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI (possibly relative), or None for other stores."""
+    if not uri.startswith(SQLITE_PREFIX):
+        return None
+    return Path(uri[len(SQLITE_PREFIX) :].partition("?")[0])
+
+
+def artifact_root(uri: str) -> Path | None:
+    """Where a sqlite store keeps artifacts (``<db dir>/artifacts``); None for other stores.
+
+    A server decides its own (``mlflow-artifacts:/`` proxied to ``--artifacts-destination``).
+    """
+    path = sqlite_path(uri)
+    return None if path is None else path.resolve().parent / ARTIFACTS_DIR
+
+
+def init_store(uri: str) -> None:
+    """Make the store usable: run once on the driver, before any worker starts.
+
+    A fresh sqlite database races on its schema migration when several processes create it
+    at once (ECOSYSTEM #26), so the driver creates it (and its folder) first. A server is only
+    health-checked, with a short timeout, so a wrong URI fails before Ray starts.
+    """
+    if urlparse(uri).scheme in HTTP_SCHEMES:
+        _check_server(uri)
+        return
+    path = sqlite_path(uri)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    MlflowClient(tracking_uri=uri).search_experiments(max_results=1)  # creates the schema
+
+
+def _check_server(uri: str) -> None:
+    url = uri.rstrip("/") + HEALTH_PATH
+    try:
+        with urllib.request.urlopen(url, timeout=HEALTH_TIMEOUT_S) as response:
+            status = response.status
+    except (urllib.error.URLError, OSError) as error:
+        reason = getattr(error, "reason", error)
+        raise TrackingStoreUnreachableError(
+            f"tracking server at {uri} is unreachable ({reason})"
+        ) from error
+    if status != 200:
+        raise TrackingStoreUnreachableError(
+            f"tracking server at {uri} is unreachable (GET {url} returned {status})"
+        )
+
+
+def get_or_create_experiment(name: str, uri: str) -> str:
+    """The id of experiment ``name``, created (or restored, if deleted) when needed.
+
+    On a sqlite store the artifact location is given explicitly, ``<db dir>/artifacts/<name>``:
+    mlflow's default is ``./mlruns/<id>`` under the CWD at creation (ECOSYSTEM #27). Names that
+    sanitise alike share a folder, which is harmless: runs nest under their unique ids.
+    """
+    client = MlflowClient(tracking_uri=uri)
+    experiment = client.get_experiment_by_name(name)
+    if experiment is not None:
+        if experiment.lifecycle_stage == "deleted":
+            client.restore_experiment(experiment.experiment_id)
+        return experiment.experiment_id
+    root = artifact_root(uri)
+    location = None if root is None else (root / _component(name)).as_uri()
+    try:
+        return client.create_experiment(name, artifact_location=location)
+    except MlflowException:
+        # Another driver created it between our lookup and create.
+        experiment = client.get_experiment_by_name(name)
+        if experiment is None:
+            raise
+        return experiment.experiment_id
+
+
+def dashboard_command(uri: str) -> str:
+    """The shell command that opens the mlflow UI on this store (a URL for a server)."""
+    if urlparse(uri).scheme in HTTP_SCHEMES:
+        return f"open {uri} in a browser"
+    executable = Path(sys.executable).with_name("mlflow")
+    parts = [str(executable) if executable.exists() else "mlflow", "ui"]
+    parts += ["--backend-store-uri", uri]
+    root = artifact_root(uri)
+    if root is not None:
+        # Without it, artifacts of experiments created in the UI land in ./mlartifacts.
+        parts += ["--artifacts-destination", str(root)]
+    parts += ["--host", DASHBOARD_HOST, "--port", str(DASHBOARD_PORT)]
+    return shlex.join(parts)
+
+
+# --- keys and values -----------------------------------------------------------------------
+
+
+def sanitize_key(name: str) -> str:
+    """``name`` with characters mlflow rejects in param/metric keys replaced by ``_``."""
+    return _KEY_UNSAFE.sub("_", name)
+
+
+def _component(name: str) -> str:
+    """``name`` as one key or path component: no slashes, never ``.`` or ``..``."""
+    safe = _COMPONENT_UNSAFE.sub("-", name)
+    return safe if safe.strip(".") else f"_{safe}"
+
+
+def flatten_params(params: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested mappings as dotted keys; every value as a string (lists and tuples as JSON)."""
+    flat: dict[str, str] = {}
+    for key, value in params.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten_params(value, prefix=f"{name}."))
+        elif isinstance(value, list | tuple):
+            flat[name] = json.dumps(value, default=str)
+        else:
+            flat[name] = str(value)
+    return flat
+
+
+def _split_long(key: str, value: str) -> Iterator[tuple[str, str]]:
+    # A param value over mlflow's limit makes the store raise: split it into numbered parts
+    # rather than lose its tail.
+    if len(value) <= MAX_PARAM_VALUE_CHARS:
+        yield key, value
+        return
+    for part, start in enumerate(range(0, len(value), MAX_PARAM_VALUE_CHARS)):
+        yield f"{key}.part{part}", value[start : start + MAX_PARAM_VALUE_CHARS]
+
+
+def _batches(items: list[Any], size: int) -> Iterator[list[Any]]:
+    for start in range(0, len(items), size):
+        yield items[start : start + size]
+
+
+def _now_ms() -> int:
+    return int(time.time() * 1000)
+
+
+# --- runs ----------------------------------------------------------------------------------
+
+
+class Tracker:
+    """One mlflow run, written by a single process (the driver or rank 0; ECOSYSTEM #26).
+
+    ``log_metrics`` never logs a (key, step) twice: it remembers the last step per key, seeded
+    from the store on :meth:`resume`, so a retry after a failure restart does not duplicate
+    the steps it had already logged (ECOSYSTEM #3).
+    """
+
+    def __init__(self, uri: str) -> None:
+        self.uri = uri
+        self.client = MlflowClient(tracking_uri=uri)
+        self.run_id: str | None = None
+        self._last_step: dict[str, int] = {}
+
+    def start(
+        self, experiment: str, run_name: str | None = None, tags: Mapping[str, Any] | None = None
+    ) -> str:
+        """Create a run in ``experiment`` (created if needed); return its id."""
+        experiment_id = get_or_create_experiment(experiment, self.uri)
+        run = self.client.create_run(experiment_id, run_name=run_name)
+        self.run_id, self._last_step = run.info.run_id, {}
+        if tags:
+            self.set_tags(tags)
+        return self.run_id
+
+    def resume(self, run_id: str) -> str:
+        """Continue run ``run_id``: mark it running and learn the last step of every metric."""
+        run = self.client.get_run(run_id)
+        self.run_id = run_id
+        self._last_step = {
+            key: max(m.step for m in self.client.get_metric_history(run_id, key))
+            for key in run.data.metrics
+        }
+        self.client.update_run(run_id, status=RUN_RUNNING)
+        return run_id
+
+    def _run(self) -> str:
+        if self.run_id is None:
+            raise RuntimeError("no active run: call start() or resume() first")
+        return self.run_id
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        """Log (nested) params as strings, in batches within mlflow's limits."""
+        run_id = self._run()
+        flat = flatten_params(params)
+        entries = [
+            Param(sanitize_key(key), part)
+            for key, value in flat.items()
+            for key, part in _split_long(key, value)
+        ]
+        for batch in _batches(entries, MAX_PARAMS_TAGS_PER_BATCH):
+            self.client.log_batch(run_id, params=batch)
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int) -> dict[str, float]:
+        """Log ``metrics`` at ``step``, skipping keys already logged at this or a later step.
+
+        Returns what was logged.
+        """
+        run_id = self._run()
+        fresh = {
+            sanitize_key(key): float(value)
+            for key, value in metrics.items()
+            if self._last_step.get(sanitize_key(key), -1) < step
+        }
+        timestamp = _now_ms()
+        entries = [Metric(key, value, timestamp, step) for key, value in fresh.items()]
+        for batch in _batches(entries, MAX_METRICS_PER_BATCH):
+            self.client.log_batch(run_id, metrics=batch)
+        self._last_step.update(dict.fromkeys(fresh, step))
+        return fresh
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        """Copy a local file or folder into the run's artifacts."""
+        self.client.log_artifact(self._run(), str(path), artifact_path=artifact_path)
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        """Set tags (values as strings, cut to mlflow's length limit)."""
+        run_id = self._run()
+        entries = [RunTag(key, str(value)[:MAX_TAG_VALUE_CHARS]) for key, value in tags.items()]
+        for batch in _batches(entries, MAX_PARAMS_TAGS_PER_BATCH):
+            self.client.log_batch(run_id, tags=batch)
+
+    def log_dataset(self, source_uri: str, name: str, digest: str) -> None:
+        """Record a dataset input (metadata only: where it is and its digest)."""
+        with warnings.catch_warnings():
+            # Two registered sources both claim local paths; mlflow warns and picks one.
+            warnings.simplefilter("ignore", UserWarning)
+            source = resolve_dataset_source(source_uri)
+        dataset = MetaDataset(source, name=name, digest=digest[:MAX_DATASET_DIGEST_CHARS])
+        entry = DatasetInput(
+            dataset=dataset._to_mlflow_entity(),
+            tags=[InputTag(key=DATASET_CONTEXT_TAG, value=INGEST_CONTEXT)],
+        )
+        self.client.log_inputs(self._run(), datasets=[entry])
+
+    def end(self, status: str = RUN_FINISHED) -> None:
+        """Close the run with ``status`` (FINISHED, FAILED or KILLED)."""
+        self.client.set_terminated(self._run(), status=status)
+        self.run_id = None
+
+
+class NullTracker:
+    """:class:`Tracker`'s methods doing nothing, for ``--no-mlflow``."""
+
+    run_id: str | None = None
+
+    def start(
+        self, experiment: str, run_name: str | None = None, tags: Mapping[str, Any] | None = None
+    ) -> None:
+        return None
+
+    def resume(self, run_id: str) -> None:
+        return None
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        return None
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int) -> dict[str, float]:
+        return {}
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        return None
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        return None
+
+    def log_dataset(self, source_uri: str, name: str, digest: str) -> None:
+        return None
+
+    def end(self, status: str = RUN_FINISHED) -> None:
+        return None
+
+
+# --- ingest --------------------------------------------------------------------------------
+
+
+def ingest_metrics(summary: Mapping[str, Any]) -> dict[str, float]:
+    """Counts, the overall keep ratio, ``keep_ratio/<session>`` and ``samples/<split>``."""
+    metrics = {name: float(summary[name]) for name in INGEST_COUNTS}
+    usable = summary["frames"] - summary["rejected"]
+    # Same definition as the per-session ratio in ingest.manifest: kept / non-rejected.
+    metrics["keep_ratio"] = summary["kept"] / usable if usable else 0.0
+    for group, values in (
+        ("keep_ratio", {name: s["keep_ratio"] for name, s in summary["sessions"].items()}),
+        ("samples", summary.get("samples_per_split", {})),
+    ):
+        for name, value in values.items():
+            key = f"{group}/{_component(name)}"
+            if key in metrics:  # two names that sanitise alike: keep both apart
+                key = f"{key}-{len(metrics)}"
+            metrics[key] = float(value)
+    return metrics
+
+
+def _join(root: str, name: str) -> str:
+    return f"{root.rstrip('/')}/{name}"
+
+
+def _copy_local(location: str, folder: Path) -> Path:
+    """Copy a file named by a local path or a pyarrow.fs URI into ``folder``."""
+    fs, path = pafs.FileSystem.from_uri(location)
+    target = folder / Path(path).name
+    with fs.open_input_stream(path) as source, target.open("wb") as sink:
+        sink.write(source.read())
+    return target
+
+
+def log_ingest_run(
+    summary: dict[str, Any],
+    manifest_path_or_uri: str,
+    out: str,
+    *,
+    uri: str,
+    experiment: str = "ingest",
+) -> str:
+    """Log one ingest as a finished run; return its id.
+
+    Params: ``summary["parameters"]`` flattened. Metrics: see :func:`ingest_metrics`. Tags:
+    ``dataset_digest``, ``schema_version``, ``shards_root``. Artifacts: ``summary.json`` (read
+    from ``out``) and the manifest, local paths or URIs alike (read through ``pyarrow.fs``).
+    Input dataset: ``out`` with the digest.
+    """
+    tracker = Tracker(uri)
+    digest = summary["digest"]
+    tracker.start(
+        experiment,
+        run_name=f"ingest-{digest[:12]}",
+        tags={
+            "dataset_digest": digest,
+            "schema_version": summary["schema_version"],
+            "shards_root": out,
+        },
+    )
+    try:
+        tracker.log_params(summary["parameters"])
+        tracker.log_metrics(ingest_metrics(summary), step=0)
+        with tempfile.TemporaryDirectory(prefix="ingest-artifacts-") as folder:
+            for location in (_join(out, SUMMARY_FILE), manifest_path_or_uri):
+                tracker.log_artifact(_copy_local(location, Path(folder)))
+        tracker.log_dataset(out, name=Path(out.rstrip("/")).name or out, digest=digest)
+    except BaseException:
+        tracker.end(RUN_FAILED)
+        raise
+    run_id = tracker._run()
+    tracker.end(RUN_FINISHED)
+    return run_id
