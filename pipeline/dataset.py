@@ -32,6 +32,7 @@ from pipeline.batch import Batch
 
 DEFAULT_SHUFFLE_BUFFER = 256
 SHUFFLE_INITIAL = 64
+LOADER_START_METHOD = "forkserver"
 SEED_STRIDE = 1000  # rank * SEED_STRIDE + worker: one independent stream per loader worker
 # sample_to_tensors stacks the shard's (prev, next) frames as the contexts, in this order.
 assert CONTEXT_OFFSETS == (-1, 1)
@@ -156,5 +157,8 @@ def make_train_loader(
         num_workers=num_workers,
         worker_init_fn=_init_worker if num_workers else None,
         persistent_workers=num_workers > 0,
+        # Forking a process that already runs thread pools (torch, OpenCV, an in-process Ray)
+        # can deadlock the child; forkserver children start from a clean process.
+        multiprocessing_context=LOADER_START_METHOD if num_workers else None,
     )
     return loader.with_epoch(num_batches)
