@@ -24,7 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ingest.dedup import dedup, thumbnail
+from ingest.dedup import DEFAULT_PREFILTER_THRESHOLD, DEFAULT_THUMB_THRESHOLD, dedup, thumbnail
 from ingest.images import resize_jpeg
 from ingest.jpeg import JpegError, jpeg_payload_size
 from ingest.records import (
@@ -35,7 +35,12 @@ from ingest.records import (
     FrameRecord,
 )
 from ingest.schema import FATE_KEPT, FATE_REDUNDANT, FATE_REJECTED, ShardSample, sample_key
-from ingest.shards import ShardInfo, write_session_shards
+from ingest.shards import (
+    DEFAULT_MAX_BYTES_PER_SHARD,
+    DEFAULT_MAX_SAMPLES_PER_SHARD,
+    ShardInfo,
+    write_session_shards,
+)
 from ingest.snippets import build_snippets
 
 MIN_FRAMES_PER_SESSION = 3  # one (t-1, t, t+1) snippet
@@ -43,17 +48,20 @@ MIN_FRAMES_PER_SESSION = 3  # one (t-1, t, t+1) snippet
 
 @dataclass(frozen=True)
 class IngestOptions:
-    """How sessions are ingested (the job maps its flags onto this)."""
+    """How sessions are ingested. The defaults are the job's (its flags default to them)."""
 
-    rel_threshold: float  # payload-size dedup: relative difference below which a frame repeats
-    thumbnail_check: bool  # also require an unchanged 1/8 thumbnail (ingest.dedup.dedup)
-    thumb_threshold: float  # changed-pixel fraction below which the thumbnail is unchanged
-    max_gap_s: float  # no snippet spans a gap longer than this between kept frames
-    resize: tuple[int, int] | None  # (width, height) to store, or None to pass JPEGs through
-    jpeg_quality: int  # for re-encoding when resizing
-    max_samples_per_shard: int
-    max_bytes_per_shard: int
-    val_fraction: float  # share of sessions (not frames) in the validation split
+    # Payload-size dedup: relative difference below which a frame may repeat. The default is
+    # the pre-filter under the thumbnail check; use DEFAULT_REL_THRESHOLD for the paper's
+    # rule alone (thumbnail_check=False).
+    rel_threshold: float = DEFAULT_PREFILTER_THRESHOLD
+    thumbnail_check: bool = True  # also require an unchanged 1/8 thumbnail (ingest.dedup.dedup)
+    thumb_threshold: float = DEFAULT_THUMB_THRESHOLD  # changed-pixel fraction: unchanged below
+    max_gap_s: float = 0.5  # no snippet spans a gap longer than this between kept frames
+    resize: tuple[int, int] | None = None  # (width, height) to store; None passes JPEGs through
+    jpeg_quality: int = 95  # for encoding PNG/video frames and resized frames
+    max_samples_per_shard: int = DEFAULT_MAX_SAMPLES_PER_SHARD
+    max_bytes_per_shard: int = DEFAULT_MAX_BYTES_PER_SHARD
+    val_fraction: float = 0.1  # share of sessions (not frames) in the validation split
 
 
 @dataclass(frozen=True)

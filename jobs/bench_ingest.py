@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import ray
 
-from ingest.dedup import DEFAULT_PREFILTER_THRESHOLD, DEFAULT_REL_THRESHOLD, DEFAULT_THUMB_THRESHOLD
+from ingest.dedup import DEFAULT_REL_THRESHOLD
 from ingest.records import SessionRef
 from ingest.session import IngestOptions, ingest_session
 from ingest.sources import list_sessions, read_session
@@ -33,15 +33,12 @@ TARGETS = {"tar": 0.3, "opencv": 0.8, "workers": 1.6}
 
 
 def _options(*, thumbnail_check: bool, resize: tuple[int, int] | None) -> IngestOptions:
+    rel_threshold = IngestOptions().rel_threshold if thumbnail_check else DEFAULT_REL_THRESHOLD
     return IngestOptions(
-        rel_threshold=DEFAULT_PREFILTER_THRESHOLD if thumbnail_check else DEFAULT_REL_THRESHOLD,
+        rel_threshold=rel_threshold,
         thumbnail_check=thumbnail_check,
-        thumb_threshold=DEFAULT_THUMB_THRESHOLD,
-        max_gap_s=0.5,
         resize=resize,
         jpeg_quality=JPEG_QUALITY,
-        max_samples_per_shard=1000,
-        max_bytes_per_shard=1 << 30,
         val_fraction=0.0,
     )
 

@@ -43,17 +43,7 @@ def _make_shards(root: Path, sessions: int, frames: int) -> Path:
         workers=2,
     )
     out = root / "shards"
-    options = IngestOptions(
-        rel_threshold=0.02,
-        thumbnail_check=True,
-        thumb_threshold=0.075,
-        max_gap_s=0.5,
-        resize=None,
-        jpeg_quality=JPEG_QUALITY,
-        max_samples_per_shard=16,
-        max_bytes_per_shard=1 << 30,
-        val_fraction=0.0,
-    )
+    options = IngestOptions(jpeg_quality=JPEG_QUALITY, max_samples_per_shard=16, val_fraction=0.0)
     ingest_sequential("sessions", root / "src", str(out), options)
     return out
 

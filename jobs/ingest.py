@@ -32,11 +32,7 @@ from typing import Any
 
 import ray
 
-from ingest.dedup import (
-    DEFAULT_PREFILTER_THRESHOLD,
-    DEFAULT_REL_THRESHOLD,
-    DEFAULT_THUMB_THRESHOLD,
-)
+from ingest.dedup import DEFAULT_REL_THRESHOLD
 from ingest.images import parse_size
 from ingest.manifest import (
     MANIFEST_FILE,
@@ -47,9 +43,9 @@ from ingest.manifest import (
 )
 from ingest.records import SessionRef
 from ingest.session import IngestOptions, ingest_session
-from ingest.shards import DEFAULT_MAX_BYTES_PER_SHARD, DEFAULT_MAX_SAMPLES_PER_SHARD
 from ingest.sources import SOURCES, list_sessions, read_session
 
+DEFAULTS = IngestOptions()
 DEDUP_RULES = ("payload", "thumbnail")
 EXIT_REJECTIONS = 3  # --strict and some frame was rejected
 TASK_RETRIES = 3
@@ -96,20 +92,32 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="relative JPEG payload-size difference below which a frame may be redundant "
         f"(default {DEFAULT_REL_THRESHOLD} for --dedup payload, "
-        f"{DEFAULT_PREFILTER_THRESHOLD} as the thumbnail rule's pre-filter)",
+        f"{DEFAULTS.rel_threshold} as the thumbnail rule's pre-filter)",
     )
     p.add_argument(
         "--thumb-threshold",
         type=float,
-        default=DEFAULT_THUMB_THRESHOLD,
+        default=DEFAULTS.thumb_threshold,
         help="changed-pixel fraction of the thumbnail below which a frame is redundant",
     )
-    p.add_argument("--max-gap-s", type=float, default=0.5, help="no snippet spans a longer gap")
+    p.add_argument(
+        "--max-gap-s",
+        type=float,
+        default=DEFAULTS.max_gap_s,
+        help="no snippet spans a longer gap (seconds)",
+    )
     p.add_argument("--resize", type=_parse_size, default=None, help="store at WxH (re-encode)")
-    p.add_argument("--jpeg-quality", type=int, default=95, help="for encoding PNG/video/resized")
-    p.add_argument("--shard-samples", type=int, default=DEFAULT_MAX_SAMPLES_PER_SHARD)
-    p.add_argument("--shard-bytes", type=int, default=DEFAULT_MAX_BYTES_PER_SHARD)
-    p.add_argument("--val-fraction", type=float, default=0.1, help="share of whole sessions")
+    p.add_argument(
+        "--jpeg-quality",
+        type=int,
+        default=DEFAULTS.jpeg_quality,
+        help="for encoding PNG/video/resized",
+    )
+    p.add_argument("--shard-samples", type=int, default=DEFAULTS.max_samples_per_shard)
+    p.add_argument("--shard-bytes", type=int, default=DEFAULTS.max_bytes_per_shard)
+    p.add_argument(
+        "--val-fraction", type=float, default=DEFAULTS.val_fraction, help="share of whole sessions"
+    )
     p.add_argument("--workers", type=int, default=os.cpu_count(), help="local Ray CPUs")
     p.add_argument("--strict", action="store_true", help="exit non-zero on any rejection")
     p.add_argument(
@@ -136,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     out, source_root = _absolute(args.out), _absolute(args.input)
     thumbnail_check = args.dedup == "thumbnail"
     if args.threshold is None:
-        args.threshold = DEFAULT_PREFILTER_THRESHOLD if thumbnail_check else DEFAULT_REL_THRESHOLD
+        args.threshold = DEFAULTS.rel_threshold if thumbnail_check else DEFAULT_REL_THRESHOLD
     options = IngestOptions(
         rel_threshold=args.threshold,
         thumbnail_check=thumbnail_check,

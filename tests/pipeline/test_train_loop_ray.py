@@ -38,17 +38,7 @@ def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "sessions",
         root / "src",
     )
-    options = IngestOptions(
-        rel_threshold=0.02,
-        thumbnail_check=True,
-        thumb_threshold=0.075,
-        max_gap_s=0.5,
-        resize=None,
-        jpeg_quality=95,
-        max_samples_per_shard=6,
-        max_bytes_per_shard=1 << 30,
-        val_fraction=0.0,
-    )
+    options = IngestOptions(max_samples_per_shard=6, val_fraction=0.0)
     ingest_sequential("sessions", root / "src", str(root / "shards"), options)
     return root / "shards"
 
