@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -20,17 +19,15 @@ import pyarrow.parquet as pq
 
 from ingest.schema import FATE_KEPT, FATE_REDUNDANT, FATE_REJECTED, MANIFEST_SCHEMA, SCHEMA_VERSION
 from ingest.session import SessionResult
-from ingest.shards import TMP_SUFFIX, resolve_root
+from ingest.shards import TMP_SUFFIX, resolve_root, safe_file_stem
 
 SESSIONS_DIR = "_sessions"
 MANIFEST_FILE = "manifest.parquet"
 SUMMARY_FILE = "summary.json"
 
-_NAME_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
-
 
 def session_record_path(session: str) -> str:
-    return f"{SESSIONS_DIR}/{_NAME_UNSAFE.sub('-', session)}.json"
+    return f"{SESSIONS_DIR}/{safe_file_stem(session)}.json"
 
 
 def _write_atomic(root: str, relative: str, data: bytes) -> None:

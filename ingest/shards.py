@@ -39,9 +39,14 @@ def resolve_root(root: str) -> tuple[pafs.FileSystem, str]:
     return pafs.LocalFileSystem(), str(root)
 
 
+def safe_file_stem(session: str) -> str:
+    """A session name usable in file names everywhere (one rule for shards and records)."""
+    return _NAME_UNSAFE.sub("-", session)
+
+
 def shard_name(split: str, session: str, part: int) -> str:
     """Relative path of a session's ``part``-th shard, e.g. ``train/drive-03-0000.tar``."""
-    return f"{split}/{_NAME_UNSAFE.sub('-', session)}-{part:04d}.tar"
+    return f"{split}/{safe_file_stem(session)}-{part:04d}.tar"
 
 
 @dataclass(frozen=True)
