@@ -62,6 +62,7 @@ class IngestOptions:
     max_samples_per_shard: int = DEFAULT_MAX_SAMPLES_PER_SHARD
     max_bytes_per_shard: int = DEFAULT_MAX_BYTES_PER_SHARD
     val_fraction: float = 0.1  # share of sessions (not frames) in the validation split
+    val_sessions: tuple[str, ...] = ()  # sessions always in the validation split (held out)
 
 
 @dataclass(frozen=True)
@@ -81,8 +82,14 @@ class SessionResult:
         return sum(shard.num_samples for shard in self.shards)
 
 
-def assign_split(session: str, val_fraction: float) -> str:
-    """Deterministic split of a whole session: the same name always lands in the same split."""
+def assign_split(session: str, val_fraction: float, val_sessions: tuple[str, ...] = ()) -> str:
+    """Deterministic split of a whole session: the same name always lands in the same split.
+
+    Sessions named in ``val_sessions`` are always "val" (a chosen held-out set, e.g. test
+    drives); the others hash into "val" with probability ``val_fraction``.
+    """
+    if session in val_sessions:
+        return "val"
     digest = hashlib.sha256(session.encode()).digest()
     position = int.from_bytes(digest[:8], "big") / 2**64  # uniform in [0, 1)
     return "val" if position < val_fraction else "train"
@@ -185,7 +192,7 @@ def ingest_session(
     if not frames:
         raise ValueError("a session needs at least one frame record")
     session = frames[0].session
-    split = assign_split(session, options.val_fraction)
+    split = assign_split(session, options.val_fraction, options.val_sessions)
     checked, sizes, thumbnails = check_frames(frames, decode_thumbnails=options.thumbnail_check)
     usable = np.flatnonzero(sizes >= 0)
     keep = np.zeros(len(checked), bool)

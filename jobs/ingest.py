@@ -118,6 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--val-fraction", type=float, default=DEFAULTS.val_fraction, help="share of whole sessions"
     )
+    p.add_argument(
+        "--val-sessions",
+        default="",
+        help="comma-separated session names always put in the val split (held-out drives)",
+    )
     p.add_argument("--workers", type=int, default=os.cpu_count(), help="local Ray CPUs")
     p.add_argument("--strict", action="store_true", help="exit non-zero on any rejection")
     p.add_argument(
@@ -155,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         max_samples_per_shard=args.shard_samples,
         max_bytes_per_shard=args.shard_bytes,
         val_fraction=args.val_fraction,
+        val_sessions=tuple(name for name in args.val_sessions.split(",") if name),
     )
     refs = list_sessions(args.source, source_root)
     records = {ref.name: load_session_record(out, ref.name) for ref in refs}

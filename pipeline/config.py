@@ -102,6 +102,17 @@ class OptimConfig:
 
 
 @dataclass(**_FROZEN)
+class ScheduleConfig:
+    """How often the loop logs, looks, validates and checkpoints (in optimiser steps)."""
+
+    log_every: int = 10  # loss terms, learning rates, samples/s to mlflow and the progress line
+    image_every: int = 200  # input / inverse depth / warped source / auto-mask panel
+    checkpoint_every: int = 500  # a checkpoint is also written at the last step
+    validate: bool = True  # held-out validation at every checkpoint (needs a 'val' split)
+    val_max_samples: int = 256  # first samples of the val split, read in order
+
+
+@dataclass(**_FROZEN)
 class TrainConfig:
     preset: str = "paper"  # which preset this config started from (provenance only)
     seed: int = 0
@@ -112,6 +123,7 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
 
 
 def paper_preset() -> TrainConfig:
@@ -137,6 +149,9 @@ def cpu_preset() -> TrainConfig:
         pose_net=PoseNetConfig(width_mult=0.5),
         loss=LossConfig(smoothness_weight=1e-3),
         optim=OptimConfig(batch_size=4, epochs=20, lr_step_epochs=8),
+        schedule=ScheduleConfig(
+            log_every=5, image_every=50, checkpoint_every=100, val_max_samples=64
+        ),
     )
 
 
@@ -297,6 +312,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     for name in ("batch_size", "epochs", "lr_step_epochs"):
         if getattr(cfg.optim, name) < 1:
             problems.append(f"optim.{name} must be at least 1")
+    for name in ("log_every", "image_every", "checkpoint_every", "val_max_samples"):
+        if getattr(cfg.schedule, name) < 1:
+            problems.append(f"schedule.{name} must be at least 1")
     if problems:
         raise ValueError("invalid config: " + "; ".join(problems))
     return cfg

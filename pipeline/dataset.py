@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import webdataset as wds
 
-from ingest.schema import CONTEXT_OFFSETS, decode_sample
+from ingest.schema import CONTEXT_OFFSETS, SCHEMA_VERSION, decode_sample
 from models.geometry import scale_intrinsics
 from pipeline.batch import Batch
 
@@ -49,20 +49,53 @@ def batches_per_epoch(num_samples: int, *, world_size: int, batch_size: int) -> 
     return steps
 
 
+SUMMARY_FILE = "summary.json"
+
+
+def read_summary(shards_root: str | Path) -> dict[str, Any]:
+    """Ingest's ``summary.json`` of ``shards_root``, checked against this reader.
+
+    Raises:
+        ValueError: no summary (not an ingest output folder), or one of another schema
+            version (the shards would not decode).
+    """
+    root = Path(shards_root)
+    summary_path = root / SUMMARY_FILE
+    if not summary_path.is_file():
+        raise ValueError(f"{summary_path} does not exist: is {root} an ingest output folder?")
+    try:
+        summary = json.loads(summary_path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{summary_path} is not valid JSON ({error})") from None
+    version = summary.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ValueError(
+            f"{summary_path}: shards of sample schema {version}, this code reads "
+            f"{SCHEMA_VERSION}; re-run the ingest"
+        )
+    return summary
+
+
 def shard_urls(shards_root: str | Path, split: str) -> tuple[list[str], int]:
     """Shard paths of a split and its sample count, from ingest's ``summary.json``."""
     root = Path(shards_root)
-    summary_path = root / "summary.json"
-    if not summary_path.is_file():
-        raise ValueError(f"{summary_path} does not exist: is {root} an ingest output folder?")
-    summary = json.loads(summary_path.read_text())
+    summary = read_summary(root)
     shards = [s for s in summary["shards"] if s["split"] == split and s["num_samples"] > 0]
     if not shards:
         raise ValueError(
             f"{root} has no '{split}' shards (summary.json lists "
             f"{sorted({s['split'] for s in summary['shards']})})"
         )
+    missing = [s["name"] for s in shards if not (root / s["name"]).is_file()]
+    if missing:
+        raise ValueError(f"{root}: summary.json lists shards that do not exist: {missing[:5]}")
     return [str(root / s["name"]) for s in shards], sum(s["num_samples"] for s in shards)
+
+
+def has_split(shards_root: str | Path, split: str) -> bool:
+    """Whether ingest wrote any non-empty shard of ``split``."""
+    summary = read_summary(shards_root)
+    return any(s["split"] == split and s["num_samples"] > 0 for s in summary["shards"])
 
 
 def decode_rgb(data: bytes, size: tuple[int, int]) -> np.ndarray:
@@ -78,12 +111,16 @@ def decode_rgb(data: bytes, size: tuple[int, int]) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
 
 
-def sample_to_tensors(sample: dict[str, Any], *, height: int, width: int) -> dict[str, Any]:
+def sample_to_tensors(
+    sample: dict[str, Any], *, height: int, width: int, with_truth: bool = False
+) -> dict[str, Any]:
     """One raw webdataset sample -> network-size tensors.
 
     Returns:
         ``rgb_tgt`` (3, H, W), ``rgb_ctx`` (2, 3, H, W) in ``CONTEXT_OFFSETS`` order, ``K``
-        (3, 3) float32 at (H, W), and ``key``.
+        (3, 3) float32 at (H, W), and ``key``. With ``with_truth`` also ``session``,
+        ``frame_indices`` (t-1, t, t+1), ``poses`` ((3, 4, 4) float64 ``T_world_cam`` or
+        None) and ``depth_gt`` ((H_stored, W_stored) float32 metres, 0 = none, or None).
     """
     members = {k: v for k, v in sample.items() if not k.startswith("__")}
     stored = decode_sample(members)
@@ -93,12 +130,20 @@ def sample_to_tensors(sample: dict[str, Any], *, height: int, width: int) -> dic
     K = scale_intrinsics(
         torch.as_tensor(stored.K, dtype=torch.float64), width / stored.width, height / stored.height
     ).float()
-    return {
+    tensors = {
         "rgb_tgt": frames[1],
         "rgb_ctx": torch.stack([frames[0], frames[2]]),
         "K": K,
         "key": sample["__key__"],
     }
+    if with_truth:
+        tensors |= {
+            "session": stored.session,
+            "frame_indices": stored.frame_indices,
+            "poses": stored.poses,
+            "depth_gt": stored.depth,
+        }
+    return tensors
 
 
 def collate(samples: Sequence[dict[str, Any]]) -> Batch:
@@ -106,6 +151,32 @@ def collate(samples: Sequence[dict[str, Any]]) -> Batch:
         rgb_tgt=torch.stack([s["rgb_tgt"] for s in samples]),
         rgb_ctx=torch.stack([s["rgb_ctx"] for s in samples]),
         K=torch.stack([s["K"] for s in samples]),
+    )
+
+
+def collate_with_truth(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """A ``Batch`` plus the per-sample truth lists (validation; sizes may differ)."""
+    batch: dict[str, Any] = dict(collate(samples))
+    for name in ("key", "session", "frame_indices", "poses", "depth_gt"):
+        batch[name] = [s[name] for s in samples]
+    return batch
+
+
+def make_val_loader(
+    urls: Sequence[str], *, batch_size: int, height: int, width: int, max_samples: int
+) -> wds.DataPipeline:
+    """An exact, ordered pass over the first ``max_samples`` samples of ``urls``.
+
+    No resampling and no shuffling (ECOSYSTEM #11: never resample an evaluation), decoded in
+    the calling process: validation runs on rank 0 only and reads few samples. Batches follow
+    ``collate_with_truth``; the last one may be short.
+    """
+    return wds.DataPipeline(
+        wds.SimpleShardList(list(urls)),
+        wds.tarfile_to_samples(),
+        wds.slice(max_samples),
+        wds.map(functools.partial(sample_to_tensors, height=height, width=width, with_truth=True)),
+        wds.batched(batch_size, collation_fn=collate_with_truth, partial=True),
     )
 
 

@@ -328,6 +328,63 @@ class Tracker:
         """Copy a local file or folder into the run's artifacts."""
         self.client.log_artifact(self._run(), str(path), artifact_path=artifact_path)
 
+    def log_artifacts(self, folder: str | Path, artifact_path: str | None = None) -> None:
+        """Copy the contents of a local folder into the run's artifacts, under ``artifact_path``."""
+        self.client.log_artifacts(self._run(), str(folder), artifact_path=artifact_path)
+
+    def log_image(self, image: Any, key: str, step: int) -> None:
+        """An (H, W, 3) uint8 image under ``key`` at ``step`` (the UI's image slider)."""
+        self.client.log_image(self._run(), image, key=_component(key), step=step)
+
+    def log_pytorch_model(
+        self, module: Any, name: str, input_example: tuple[Any, ...], requirements: list[str]
+    ) -> str:
+        """Log ``module`` as an mlflow pytorch model (``torch.export`` program); returns its URI.
+
+        ``input_example`` (numpy arrays with a batch of at least 2, so the batch dimension
+        stays dynamic) is required by the pt2 format (ECOSYSTEM #28) and stored with the
+        model. ``requirements`` are pinned explicitly: torch's local ``+cpu`` label would
+        otherwise produce an unresolvable requirement.
+        """
+        import mlflow
+        import mlflow.pytorch
+        from mlflow.models.signature import ModelSignature
+        from mlflow.types.schema import Schema, TensorSpec
+
+        # A tuple example is not inferred into a signature; pt2 needs one of TensorSpecs.
+        # Batch -1: dynamic (the rest of each shape is fixed by the export).
+        signature = ModelSignature(
+            inputs=Schema(
+                [
+                    TensorSpec(example.dtype, (-1, *example.shape[1:]), name=f"input_{index}")
+                    for index, example in enumerate(input_example)
+                ]
+            )
+        )
+        mlflow.set_tracking_uri(self.uri)
+        # log_model writes to the fluent "active run". Leaving the block marks the run
+        # FINISHED (FAILED on an exception), so call this last; end() sets the final status.
+        with mlflow.start_run(run_id=self._run()):
+            info = mlflow.pytorch.log_model(
+                module,
+                name=name,
+                input_example=input_example,
+                signature=signature,
+                serialization_format="pt2",
+                pip_requirements=requirements,
+            )
+        return info.model_uri
+
+    def run_url(self) -> str:
+        """Where the run is in the dashboard (relative to its address for sqlite stores)."""
+        run = self.client.get_run(self._run())
+        base = (
+            self.uri
+            if urlparse(self.uri).scheme in HTTP_SCHEMES
+            else (f"http://{DASHBOARD_HOST}:{DASHBOARD_PORT}")
+        )
+        return f"{base.rstrip('/')}/#/experiments/{run.info.experiment_id}/runs/{run.info.run_id}"
+
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         """Set tags (values as strings, cut to mlflow's length limit)."""
         run_id = self._run()
@@ -335,8 +392,13 @@ class Tracker:
         for batch in _batches(entries, MAX_PARAMS_TAGS_PER_BATCH):
             self.client.log_batch(run_id, tags=batch)
 
-    def log_dataset(self, source_uri: str, name: str, digest: str) -> None:
-        """Record a dataset input (metadata only: where it is and its digest)."""
+    def log_dataset(
+        self, source_uri: str, name: str, digest: str, context: str = INGEST_CONTEXT
+    ) -> None:
+        """Record a dataset input (metadata only: where it is and its digest).
+
+        ``context`` is what the run did with it (``ingest`` wrote it, ``train`` read it).
+        """
         with warnings.catch_warnings():
             # Two registered sources both claim local paths; mlflow warns and picks one.
             warnings.simplefilter("ignore", UserWarning)
@@ -344,7 +406,7 @@ class Tracker:
         dataset = MetaDataset(source, name=name, digest=digest[:MAX_DATASET_DIGEST_CHARS])
         entry = DatasetInput(
             dataset=dataset._to_mlflow_entity(),
-            tags=[InputTag(key=DATASET_CONTEXT_TAG, value=INGEST_CONTEXT)],
+            tags=[InputTag(key=DATASET_CONTEXT_TAG, value=context)],
         )
         self.client.log_inputs(self._run(), datasets=[entry])
 
@@ -352,6 +414,56 @@ class Tracker:
         """Close the run with ``status`` (FINISHED, FAILED or KILLED)."""
         self.client.set_terminated(self._run(), status=status)
         self.run_id = None
+
+
+def run_exists(uri: str, run_id: str) -> bool:
+    """Whether the store has a run with this id (deleted runs count as absent)."""
+    try:
+        run = MlflowClient(tracking_uri=uri).get_run(run_id)
+    except MlflowException:
+        return False
+    return run.info.lifecycle_stage != "deleted"
+
+
+def set_run_tags(uri: str, run_id: str, tags: Mapping[str, Any]) -> None:
+    """Tag another run (e.g. a pre-train with the fine-tune that started from it)."""
+    client = MlflowClient(tracking_uri=uri)
+    for key, value in tags.items():
+        client.set_tag(run_id, key, str(value)[:MAX_TAG_VALUE_CHARS])
+
+
+def describe_run(uri: str, run_id: str) -> dict[str, str]:
+    """Experiment id and name, run name and tags of a run (for lineage).
+
+    Raises:
+        ValueError: no such run in the store.
+    """
+    client = MlflowClient(tracking_uri=uri)
+    try:
+        run = client.get_run(run_id)
+    except MlflowException:
+        raise ValueError(f"no mlflow run {run_id!r} in {uri}") from None
+    experiment = client.get_experiment(run.info.experiment_id)
+    return {
+        "run_id": run_id,
+        "run_name": run.info.run_name or "",
+        "experiment_id": run.info.experiment_id,
+        "experiment_name": experiment.name,
+        **{f"tag.{key}": value for key, value in run.data.tags.items()},
+    }
+
+
+def download_run_artifacts(uri: str, run_id: str, artifact_path: str, dst: str | Path) -> Path:
+    """Copy ``artifact_path`` of a run into local folder ``dst``; returns the local path.
+
+    Raises:
+        ValueError: the run has no such artifact.
+    """
+    client = MlflowClient(tracking_uri=uri)
+    if not client.list_artifacts(run_id, artifact_path):
+        raise ValueError(f"mlflow run {run_id} has no artifact {artifact_path!r}")
+    Path(dst).mkdir(parents=True, exist_ok=True)
+    return Path(client.download_artifacts(run_id, artifact_path, dst_path=str(dst)))
 
 
 class NullTracker:
@@ -376,10 +488,26 @@ class NullTracker:
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         return None
 
+    def log_artifacts(self, folder: str | Path, artifact_path: str | None = None) -> None:
+        return None
+
+    def log_image(self, image: Any, key: str, step: int) -> None:
+        return None
+
+    def log_pytorch_model(
+        self, module: Any, name: str, input_example: tuple[Any, ...], requirements: list[str]
+    ) -> str:
+        return ""
+
+    def run_url(self) -> str:
+        return ""
+
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         return None
 
-    def log_dataset(self, source_uri: str, name: str, digest: str) -> None:
+    def log_dataset(
+        self, source_uri: str, name: str, digest: str, context: str = INGEST_CONTEXT
+    ) -> None:
         return None
 
     def end(self, status: str = RUN_FINISHED) -> None:

@@ -13,7 +13,9 @@ imports ``ray.train``.
 from __future__ import annotations
 
 import dataclasses
+import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -26,13 +28,20 @@ from pipeline.batch import Batch, batch_to
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
 from pipeline.checkpoint import TrainState, load_checkpoint, load_weights, restore, save_checkpoint
 from pipeline.config import TrainConfig, config_from_dict, to_dict
-from pipeline.dataset import batches_per_epoch, make_train_loader, shard_urls
+from pipeline.dataset import (
+    batches_per_epoch,
+    has_split,
+    make_train_loader,
+    make_val_loader,
+    shard_urls,
+)
 from pipeline.runtime import tune_cpu_runtime
+from pipeline.tracking import NullTracker, Tracker
+from pipeline.validation import sample_panel, validate
 
 # A collective that never completes fails after this long instead of Ray's 30 minutes
 # (ECOSYSTEM #8).
 COLLECTIVE_TIMEOUT_S = 300
-CHECKPOINTS_TO_KEEP = 2
 
 
 def train_step(
@@ -70,11 +79,13 @@ class JobSpec:
     run_name: str  # stable: the same name resumes
     workers: int = 1
     gpus_per_worker: float = 0.0
+    cpus_per_worker: float = 1.0
     loader_workers: int = 1
     max_steps: int = 0  # 0: the config's full schedule (epochs x steps per epoch)
-    checkpoint_every: int = 100  # steps; a checkpoint is also written at the end
     max_failures: int = 2  # worker restarts from the last checkpoint
     init_from: str = ""  # checkpoint directory to take the weights from (fine-tune)
+    tracking_uri: str = ""  # mlflow store rank 0 logs to ("" = no tracking)
+    mlflow_run_id: str = ""  # the run the driver created for this job
 
 
 def _train_steps(cfg: TrainConfig, job: JobSpec, steps_per_epoch: int) -> int:
@@ -82,10 +93,53 @@ def _train_steps(cfg: TrainConfig, job: JobSpec, steps_per_epoch: int) -> int:
     return min(full, job.max_steps) if job.max_steps > 0 else full
 
 
+def validation_available(cfg: TrainConfig, shards: str) -> bool:
+    """Whether the loop will validate: enabled in the config and a 'val' split exists."""
+    return cfg.schedule.validate and has_split(shards, "val")
+
+
+class _Window:
+    """Mean step and data-wait times since the last log line."""
+
+    def __init__(self) -> None:
+        self.steps, self.step_s, self.wait_s = 0, 0.0, 0.0
+
+    def add(self, step_s: float, wait_s: float) -> None:
+        self.steps, self.step_s, self.wait_s = (
+            self.steps + 1,
+            self.step_s + step_s,
+            self.wait_s + wait_s,
+        )
+
+    def drain(self, batch_size: int) -> dict[str, float]:
+        if not self.steps:
+            return {}
+        mean_step = self.step_s / self.steps
+        metrics = {
+            "step_time_s": mean_step,
+            "data_wait_s": self.wait_s / self.steps,
+            "samples_per_s": batch_size / mean_step,
+        }
+        self.__init__()
+        return metrics
+
+
+def learning_rates(optimizer: torch.optim.Optimizer) -> dict[str, float]:
+    """``lr_depth_net`` and ``lr_pose_net``: ``pipeline.build.build_optimizer``'s two groups."""
+    return {f"lr_{group['name']}": group["lr"] for group in optimizer.param_groups}
+
+
 def train_loop_per_worker(config: dict[str, Any]) -> None:
-    """Ray Train worker body: build, restore or initialise, then train to the step budget."""
+    """Ray Train worker body: build, restore or initialise, then train to the step budget.
+
+    Rank 0 is the only mlflow writer (loss terms, learning rates, timings every
+    ``schedule.log_every`` steps, a sample panel every ``image_every``, validation at every
+    checkpoint); ``Tracker`` skips steps the run already has, so a restart after a failure
+    never logs a step twice (ECOSYSTEM #3). Every rank posts its step to the progress board.
+    """
     cfg = config_from_dict(config["cfg"])
     job = JobSpec(**config["job"])
+    board = config.get("board")
     tune_cpu_runtime()
     context = ray.train.get_context()
     rank, world = context.get_world_rank(), context.get_world_size()
@@ -114,6 +168,16 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
     urls, num_samples = shard_urls(job.shards, "train")
     steps_per_epoch = batches_per_epoch(num_samples, world_size=world, batch_size=per_rank)
     total = _train_steps(cfg, job, steps_per_epoch)
+    if board is not None:
+        board.join.remote(rank, os.getpid(), state.step, total)
+    tracker: Tracker | NullTracker = NullTracker()
+    val_urls: list[str] = []
+    if rank == 0:
+        if job.tracking_uri and job.mlflow_run_id:
+            tracker = Tracker(job.tracking_uri)
+            tracker.resume(job.mlflow_run_id)
+        if validation_available(cfg, job.shards):
+            val_urls = shard_urls(job.shards, "val")[0]
     loader = make_train_loader(
         urls,
         rank=rank,
@@ -126,19 +190,56 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
         seed=cfg.seed + state.step,
     )
     generator = torch.Generator(device=device).manual_seed(cfg.seed * 7919 + rank + state.step)
+    schedule = cfg.schedule
+    window = _Window()
     terms: dict[str, float] = {}
     while state.step < total:
+        epoch_start = waited_since = time.perf_counter()
         for batch in loader:
-            terms = train_step(ddp, optimizer, batch_to(batch, device), generator=generator)
+            started = time.perf_counter()
+            batch = batch_to(batch, device)
+            terms = train_step(ddp, optimizer, batch, generator=generator)
+            finished = time.perf_counter()
+            window.add(finished - waited_since, started - waited_since)
             state.step += 1
             state.samples_seen += cfg.optim.batch_size
+            epoch_metrics = {}
             if state.step % steps_per_epoch == 0:
                 scheduler.step()
                 state.epoch += 1
-            if state.step % job.checkpoint_every == 0 or state.step == total:
-                _report(terms, state, model, optimizer, scheduler, cfg, rank)
+                epoch_metrics = {"epoch_time_s": finished - epoch_start, "epoch": state.epoch}
+                epoch_start = finished
+            last = state.step == total
+            if state.step % schedule.log_every == 0 or last or epoch_metrics:
+                metrics = {**terms, **learning_rates(optimizer), **epoch_metrics}
+                metrics |= window.drain(cfg.optim.batch_size)
+                fresh = tracker.log_metrics(metrics, state.step)
+                if board is not None:
+                    board.post.remote(
+                        rank, state.step, terms["loss"], metrics.get("samples_per_s"), last
+                    )
+                if fresh and state.step % schedule.image_every == 0:
+                    tracker.log_image(sample_panel(model, batch), "samples", state.step)
+            if state.step % schedule.checkpoint_every == 0 or last:
+                validation = _validate(model, val_urls, cfg, device) if val_urls else {}
+                tracker.log_metrics(validation, state.step)
+                _report({**terms, **validation}, state, model, optimizer, scheduler, cfg, rank)
             if state.step >= total:
                 break
+            waited_since = time.perf_counter()
+
+
+def _validate(
+    model: SfMModel, urls: list[str], cfg: TrainConfig, device: torch.device
+) -> dict[str, float]:
+    loader = make_val_loader(
+        urls,
+        batch_size=cfg.optim.batch_size,
+        height=cfg.data.height,
+        width=cfg.data.width,
+        max_samples=cfg.schedule.val_max_samples,
+    )
+    return validate(model, loader, device)
 
 
 def _report(
@@ -150,7 +251,10 @@ def _report(
     cfg: TrainConfig,
     rank: int,
 ) -> None:
-    """Every rank reports at the same steps; only rank 0 attaches the checkpoint."""
+    """Every rank reports at the same steps; only rank 0 attaches the checkpoint.
+
+    Ray scores checkpoints by rank 0's metrics (the validation lives there).
+    """
     metrics = {**terms, "step": state.step, "epoch": state.epoch}
     if rank != 0:
         ray.train.report(metrics, checkpoint=None)
@@ -162,28 +266,41 @@ def _report(
         ray.train.report(metrics, checkpoint=ray.train.Checkpoint.from_directory(directory))
 
 
-def fit(cfg: TrainConfig, job: JobSpec) -> ray.train.Result:
-    """Run (or resume) a training job on the current Ray cluster."""
+# Ray keeps the latest checkpoint in any case; with a score it also keeps the best one.
+CHECKPOINT_SCORE = "val_loss"
+
+
+def fit(cfg: TrainConfig, job: JobSpec, board: Any = None) -> ray.train.Result:
+    """Run (or resume) a training job on the current Ray cluster.
+
+    ``board`` is an optional ``pipeline.progress`` board actor the ranks post to.
+    """
     storage = Path(job.storage)
     if not storage.is_absolute():
         raise ValueError(f"storage path {job.storage} must be absolute (Ray jobs change CWD)")
     shard_urls(job.shards, "train")  # a missing or empty shard folder fails here, not in workers
+    resources = {"CPU": job.cpus_per_worker}
+    if job.gpus_per_worker > 0:
+        resources["GPU"] = job.gpus_per_worker
+    scored = validation_available(cfg, job.shards)
     trainer = ray.train.torch.TorchTrainer(
         train_loop_per_worker,
-        train_loop_config={"cfg": to_dict(cfg), "job": dataclasses.asdict(job)},
+        train_loop_config={"cfg": to_dict(cfg), "job": dataclasses.asdict(job), "board": board},
         scaling_config=ray.train.ScalingConfig(
             num_workers=job.workers,
             use_gpu=job.gpus_per_worker > 0,
-            resources_per_worker={"CPU": 1, "GPU": job.gpus_per_worker}
-            if job.gpus_per_worker > 0
-            else {"CPU": 1},
+            resources_per_worker=resources,
         ),
         torch_config=ray.train.torch.TorchConfig(timeout_s=COLLECTIVE_TIMEOUT_S),
         run_config=ray.train.RunConfig(
             name=job.run_name,
             storage_path=str(storage),
             failure_config=ray.train.FailureConfig(max_failures=job.max_failures),
-            checkpoint_config=ray.train.CheckpointConfig(num_to_keep=CHECKPOINTS_TO_KEEP),
+            checkpoint_config=ray.train.CheckpointConfig(
+                num_to_keep=1,
+                checkpoint_score_attribute=CHECKPOINT_SCORE if scored else None,
+                checkpoint_score_order="min",
+            ),
         ),
     )
     return trainer.fit()

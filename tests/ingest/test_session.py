@@ -175,6 +175,7 @@ def test_split_is_by_whole_session_and_deterministic() -> None:
     assert splits == [assign_split(n, 0.25) for n in names]
     assert 0.15 < splits.count("val") / len(names) < 0.35
     assert all(assign_split(n, 0.0) == "train" for n in names)
+    assert assign_split(names[0], 0.0, val_sessions=(names[0],)) == "val"
 
 
 def test_thumbnail_check_finds_a_noisy_stop_and_records_the_rule(tmp_path: Path) -> None:

@@ -57,7 +57,7 @@ def shards_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ]
         for info in write_session_shards(samples, root=str(root), split="train", session=f"s{s}"):
             shards.append({"name": info.name, "num_samples": info.num_samples, "split": "train"})
-    (root / "summary.json").write_text(json.dumps({"shards": shards}))
+    (root / "summary.json").write_text(json.dumps({"schema_version": 1, "shards": shards}))
     return root
 
 

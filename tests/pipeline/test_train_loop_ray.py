@@ -62,6 +62,7 @@ def test_two_workers_train_checkpoint_and_resume(
             "depth_net.width_mult=0.25",
             "pose_net.width_mult=0.25",
             "optim.batch_size=4",
+            "schedule.checkpoint_every=2",
         ],
     )
     job = JobSpec(
@@ -71,7 +72,6 @@ def test_two_workers_train_checkpoint_and_resume(
         workers=2,
         loader_workers=1,
         max_steps=4,
-        checkpoint_every=2,
     )
     result = fit(cfg, job)
     assert result.checkpoint is not None

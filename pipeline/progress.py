@@ -1,0 +1,178 @@
+"""Training progress, from the workers to one line on the driver.
+
+Every rank posts ``(step, pid, attempt)`` to a small Ray actor, the :class:`ProgressBoard`,
+and rank 0 adds the latest loss and throughput; the driver polls the board from a thread and
+prints one line (``step 120/400  loss 0.0712  41.3 samples/s  ETA 6m47s``) instead of a wall of
+worker logs. The board also tells the driver (and tests) where every rank is: its process id,
+how many worker-group attempts there were (a restart after a failure is a new attempt), and
+the step each rank finished at.
+
+Posting is fire-and-forget (``.remote()`` without ``ray.get``), so a slow driver never slows
+training down.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+import ray
+
+POLL_INTERVAL_S = 2.0
+# Without a terminal (CI logs, `ray job logs`), print a fresh line at most this often.
+PLAIN_LINE_INTERVAL_S = 30.0
+
+
+@dataclass
+class RankStatus:
+    pid: int
+    attempt: int
+    step: int = 0
+    finished: bool = False
+
+
+@dataclass
+class BoardState:
+    """What the driver reads: per-rank status and rank 0's latest numbers."""
+
+    total_steps: int = 0
+    ranks: dict[int, RankStatus] = field(default_factory=dict)
+    attempts: int = 0
+    loss: float | None = None
+    samples_per_s: float | None = None
+    updated_s: float = 0.0
+
+
+class ProgressBoard:
+    """Actor body (see :func:`start_board`): workers write, the driver reads."""
+
+    def __init__(self) -> None:
+        self.state = BoardState()
+        self._pids: dict[int, int] = {}
+
+    def join(self, rank: int, pid: int, start_step: int, total_steps: int) -> int:
+        """A rank starts (first start or restart); returns the attempt number (1-based)."""
+        if rank == 0:
+            self.state.attempts += 1
+        self.state.total_steps = total_steps
+        attempt = max(self.state.attempts, 1)
+        self.state.ranks[rank] = RankStatus(pid=pid, attempt=attempt, step=start_step)
+        self.state.updated_s = time.time()
+        return attempt
+
+    def post(
+        self,
+        rank: int,
+        step: int,
+        loss: float | None = None,
+        samples_per_s: float | None = None,
+        finished: bool = False,
+    ) -> None:
+        status = self.state.ranks.get(rank)
+        if status is not None:
+            status.step, status.finished = step, finished
+        if loss is not None:
+            self.state.loss = loss
+        if samples_per_s is not None:
+            self.state.samples_per_s = samples_per_s
+        self.state.updated_s = time.time()
+
+    def snapshot(self) -> BoardState:
+        return self.state
+
+
+def start_board() -> Any:
+    """Create the board actor on the current Ray cluster (no CPU reserved)."""
+    return ray.remote(num_cpus=0)(ProgressBoard).remote()
+
+
+def format_duration(seconds: float) -> str:
+    seconds = max(0, round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    minutes, secs = divmod(rest, 60)
+    if hours:
+        return f"{hours}h{minutes:02d}m"
+    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
+
+
+def progress_line(state: BoardState, batch_size: int) -> str:
+    """``step S/T  loss L  R samples/s  ETA D`` from a board snapshot (rank 0's view)."""
+    if not state.ranks:
+        return "waiting for workers to start"
+    step = state.ranks.get(0, next(iter(state.ranks.values()))).step
+    parts = [f"step {step}/{state.total_steps}"]
+    if state.loss is not None:
+        parts.append(f"loss {state.loss:.4f}")
+    if state.samples_per_s:
+        parts.append(f"{state.samples_per_s:.1f} samples/s")
+        remaining = (state.total_steps - step) * batch_size / state.samples_per_s
+        parts.append(f"ETA {format_duration(remaining)}")
+    if state.attempts > 1:
+        parts.append(f"(restart {state.attempts - 1})")
+    return "  ".join(parts)
+
+
+class ProgressPrinter:
+    """A daemon thread printing the board's progress line until :meth:`stop`."""
+
+    def __init__(
+        self,
+        board: Any,
+        batch_size: int,
+        stream: TextIO = sys.stderr,
+        interval_s: float = POLL_INTERVAL_S,
+        on_state: Callable[[BoardState], None] | None = None,
+    ) -> None:
+        self.board, self.batch_size, self.stream = board, batch_size, stream
+        self.interval_s, self.on_state = interval_s, on_state
+        self.last: BoardState | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="progress", daemon=True)
+        self._tty = stream.isatty()
+        self._last_plain_s = 0.0
+        self._last_text = ""
+
+    def start(self) -> ProgressPrinter:
+        self._thread.start()
+        return self
+
+    def poll(self) -> BoardState | None:
+        """Read the board once (None when the actor is unreachable)."""
+        try:
+            self.last = ray.get(self.board.snapshot.remote(), timeout=10)
+        except (ray.exceptions.RayError, TimeoutError):
+            return None
+        if self.on_state is not None:
+            self.on_state(self.last)
+        return self.last
+
+    def _emit(self, text: str, final: bool = False) -> None:
+        if self._tty:
+            self.stream.write(f"\r\x1b[2K{text}" + ("\n" if final else ""))
+        elif final or time.monotonic() - self._last_plain_s >= PLAIN_LINE_INTERVAL_S:
+            self.stream.write(text + "\n")
+            self._last_plain_s = time.monotonic()
+        self.stream.flush()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            state = self.poll()
+            if state is None:
+                continue
+            text = progress_line(state, self.batch_size)
+            if text != self._last_text:
+                self._emit(text)
+                self._last_text = text
+
+    def stop(self) -> BoardState | None:
+        """Stop the thread, print the final line and return the last snapshot."""
+        self._stop.set()
+        self._thread.join()
+        state = self.poll() or self.last
+        if state is not None:
+            self._emit(progress_line(state, self.batch_size), final=True)
+        return state

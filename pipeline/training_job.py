@@ -1,0 +1,488 @@
+"""The driver side of a training job: checks, mlflow run, Ray, progress, final model.
+
+``jobs/pretrain.py`` and ``jobs/finetune.py`` are this module's ``main`` with a stage name.
+Everything that can be wrong is checked here, before any Ray worker starts: the config, the
+shard folder (missing, empty, another schema, too few shards for the workers, a batch that
+does not split), the tracking store (an unreachable server fails in seconds), and whether
+the cluster can place the workers. Then one mlflow run per job is created (or, for a
+resubmitted job, found again through ``<storage>/<run name>/mlflow_run.json``), the workers
+train (``pipeline.train_loop.fit``) while a progress line reports from the board, and the
+driver logs the final checkpoints and the exported depth and pose networks as mlflow models.
+
+The Ray run name is stable (the experiment plus a hash of the config, the dataset digest and
+the initial weights): the same command resumes instead of starting over (ECOSYSTEM #2), and
+``--max-steps`` may grow between submissions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import tempfile
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import ray
+import torch
+
+from ingest.schema import CONTEXT_OFFSETS
+from pipeline import tracking
+from pipeline.build import build_sfm_model
+from pipeline.checkpoint import (
+    CHECKPOINT_FILE,
+    checkpoint_config,
+    code_version,
+    load_checkpoint,
+    load_weights,
+)
+from pipeline.config import PRESETS, TrainConfig, load_config, to_dict, to_flat_dict
+from pipeline.dataset import batches_per_epoch, has_split, read_summary, shard_urls
+from pipeline.export import EXAMPLE_BATCH, DepthPredictor, PosePredictor
+from pipeline.progress import ProgressPrinter, start_board
+from pipeline.train_loop import JobSpec, fit
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_STORAGE = REPO_ROOT / "data" / "runs"
+DEFAULT_SHARDS = {"pretrain": REPO_ROOT / "data" / "shards" / "d1m", "finetune": None}
+STAGES = ("pretrain", "finetune")
+# Experiment names follow stage and data: pretrain-d1m, pretrain-cityscapes, finetune-kitti.
+DATA_BY_SOURCE = {
+    "sessions": "d1m",
+    "cityscapes": "cityscapes",
+    "kitti-odometry": "kitti",
+    "kitti-raw": "kitti",
+    "video": "video",
+}
+RUN_STATE_FILE = "mlflow_run.json"  # in <storage>/<run name>/: which mlflow run this job is
+CHECKPOINT_ARTIFACTS = "checkpoint"  # checkpoint/last, checkpoint/best in the mlflow run
+LAST, BEST = "last", "best"
+MODEL_DEPTH, MODEL_POSE = "depth", "pose"
+EXIT_FAILED = 1
+HASH_CHARS = 10
+
+
+class JobError(ValueError):
+    """A problem with the job's inputs, reported without a traceback."""
+
+
+# --- command line --------------------------------------------------------------------------
+
+
+def build_parser(stage: str, description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    default_shards = DEFAULT_SHARDS[stage]
+    p.add_argument(
+        "--shards",
+        required=default_shards is None,
+        default=None if default_shards is None else str(default_shards),
+        help="ingest output folder (summary.json + shards)"
+        + ("" if default_shards is None else f"; default {default_shards}"),
+    )
+    p.add_argument("--workers", type=int, default=1, help="Ray Train workers (DDP ranks)")
+    p.add_argument("--gpus-per-worker", type=float, default=0.0, help="0: CPU training, gloo")
+    p.add_argument("--cpus-per-worker", type=float, default=1.0)
+    p.add_argument(
+        "--loader-workers", type=int, default=1, help="decoding processes per rank (0: inline)"
+    )
+    p.add_argument("--max-steps", type=int, default=0, help="stop after N steps (0: all epochs)")
+    p.add_argument(
+        "--preset",
+        choices=["auto", *sorted(PRESETS)],
+        default="auto",
+        help="auto: 'paper' with GPUs, 'cpu' without",
+    )
+    p.add_argument("--config", default=None, help="TOML file of config overrides")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. --set optim.lr_pose=2e-4 (repeatable)",
+    )
+    p.add_argument(
+        "--init-from",
+        required=stage == "finetune",
+        default="",
+        help="weights to start from: an mlflow run id (its checkpoint/last artifact) or a "
+        "checkpoint folder or file",
+    )
+    p.add_argument("--data", default=None, help="data name for the experiment (default: source)")
+    p.add_argument("--experiment", default=None, help="default: <stage>-<data>")
+    p.add_argument("--run-name", default=None, help="default: experiment + config hash")
+    p.add_argument(
+        "--storage", default=str(DEFAULT_STORAGE), help="checkpoint storage (shared on clusters)"
+    )
+    p.add_argument("--max-failures", type=int, default=2, help="worker restarts allowed")
+    p.add_argument(
+        "--mlflow-uri",
+        default=None,
+        help="tracking store (default: $MLFLOW_TRACKING_URI, else sqlite under data/mlflow/)",
+    )
+    p.add_argument("--no-mlflow", action="store_true", help="track nothing")
+    p.add_argument(
+        "--worker-logs", action="store_true", help="stream Ray worker logs to this terminal"
+    )
+    return p
+
+
+# --- checks --------------------------------------------------------------------------------
+
+
+def resolve_preset(preset: str, gpus_per_worker: float) -> str:
+    if preset != "auto":
+        return preset
+    return "paper" if gpus_per_worker > 0 else "cpu"
+
+
+def check_shards(shards: str, cfg: TrainConfig, workers: int) -> dict[str, Any]:
+    """Ingest's summary of ``shards`` after checking it can feed this config on ``workers``.
+
+    Raises:
+        JobError: with what is wrong and what to do.
+    """
+    try:
+        summary = read_summary(shards)
+        urls, samples = shard_urls(shards, "train")
+    except ValueError as error:
+        raise JobError(str(error)) from None
+    if tuple(cfg.data.context_offsets) != CONTEXT_OFFSETS:
+        raise JobError(
+            f"data.context_offsets {list(cfg.data.context_offsets)} needs samples with those "
+            f"contexts; the shards in {shards} hold {list(CONTEXT_OFFSETS)}"
+        )
+    if cfg.optim.batch_size % workers:
+        raise JobError(
+            f"optim.batch_size {cfg.optim.batch_size} does not split over {workers} workers"
+        )
+    if len(urls) < workers:
+        raise JobError(
+            f"{shards} has {len(urls)} train shards, fewer than the {workers} workers (each "
+            "rank reads its own shards); ingest with smaller --shard-samples"
+        )
+    try:
+        batches_per_epoch(samples, world_size=workers, batch_size=cfg.optim.batch_size // workers)
+    except ValueError as error:
+        raise JobError(f"{shards}: {error}") from None
+    return summary
+
+
+def check_cluster(workers: int, cpus_per_worker: float, gpus_per_worker: float) -> None:
+    """Raise ``JobError`` when the connected cluster cannot place the worker group at all.
+
+    Compares with the cluster's total resources (an autoscaling cluster that could grow is
+    not accounted for: set fewer workers or let the autoscaler add nodes first).
+    """
+    total = ray.cluster_resources()
+    needs = {"CPU": workers * cpus_per_worker, "GPU": workers * gpus_per_worker}
+    for resource, needed in needs.items():
+        have = total.get(resource, 0.0)
+        if needed > have:
+            raise JobError(
+                f"{workers} workers need {needed:g} {resource}s, the Ray cluster has {have:g}; "
+                f"use fewer --workers or a smaller --{resource.lower()}s-per-worker"
+            )
+
+
+def stable_run_name(
+    experiment: str, cfg: TrainConfig, digest: str, init_from: str, stage: str
+) -> str:
+    """``<experiment>-<hash>`` of everything that defines the result (not the step budget)."""
+    identity = json.dumps(
+        {"cfg": to_dict(cfg), "data": digest, "init": init_from, "stage": stage}, sort_keys=True
+    )
+    return f"{experiment}-{hashlib.sha256(identity.encode()).hexdigest()[:HASH_CHARS]}"
+
+
+# --- initial weights -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class InitialWeights:
+    checkpoint: str  # local checkpoint folder the workers load
+    run: dict[str, str] | None  # the mlflow run it came from, if any
+
+
+def resolve_init_from(
+    init_from: str, *, uri: str | None, download_to: Path
+) -> InitialWeights | None:
+    """A checkpoint folder/file, or an mlflow run id whose ``checkpoint/last`` is fetched."""
+    if not init_from:
+        return None
+    path = Path(init_from)
+    if path.exists():
+        folder = path if path.is_dir() else path.parent
+        try:
+            load_checkpoint(folder)
+        except ValueError as error:
+            raise JobError(f"--init-from {init_from}: {error}") from None
+        return InitialWeights(str(folder.resolve()), None)
+    if uri is None:
+        raise JobError(f"--init-from {init_from}: no such checkpoint, and mlflow is off")
+    try:
+        run = tracking.describe_run(uri, init_from)
+        local = tracking.download_run_artifacts(
+            uri, init_from, f"{CHECKPOINT_ARTIFACTS}/{LAST}", download_to
+        )
+    except ValueError as error:
+        raise JobError(f"--init-from {init_from}: {error}") from None
+    return InitialWeights(str(local), run)
+
+
+# --- mlflow run ----------------------------------------------------------------------------
+
+
+def open_run(
+    tracker: tracking.Tracker | tracking.NullTracker,
+    uri: str | None,
+    state_file: Path,
+    *,
+    experiment: str,
+    run_name: str,
+    tags: dict[str, str],
+    params: dict[str, Any],
+    dataset: tuple[str, str, str],
+) -> tuple[str | None, bool]:
+    """Resume the job's mlflow run if ``state_file`` names one in this store, else start one.
+
+    Returns:
+        The run id (None without tracking) and whether it was resumed.
+    """
+    if uri is None:
+        return None, False
+    if state_file.is_file():
+        saved = json.loads(state_file.read_text())
+        if saved.get("tracking_uri") == uri and tracking.run_exists(uri, saved["run_id"]):
+            return tracker.resume(saved["run_id"]), True
+    run_id = tracker.start(experiment, run_name=run_name, tags=tags)
+    tracker.log_params(params)
+    source, name, digest = dataset
+    tracker.log_dataset(source, name=name, digest=digest, context="train")
+    state_file.parent.mkdir(parents=True, exist_ok=True)
+    state_file.write_text(json.dumps({"tracking_uri": uri, "run_id": run_id}))
+    return run_id, False
+
+
+def lineage_tags(run: dict[str, str], uri: str) -> dict[str, str]:
+    """Tags of a fine-tune that started from ``run``, plus a dashboard note linking it."""
+    link = f"#/experiments/{run['experiment_id']}/runs/{run['run_id']}"
+    base = "" if uri.startswith("sqlite") else uri.rstrip("/") + "/"
+    return {
+        "init_from_run_id": run["run_id"],
+        "init_from_experiment": run["experiment_name"],
+        "init_from_run_name": run["run_name"],
+        "mlflow.note.content": (
+            f"Fine-tuned from [{run['experiment_name']} / {run['run_name']}]({base}{link})."
+        ),
+    }
+
+
+def log_final(
+    tracker: tracking.Tracker | tracking.NullTracker, result: Any, cfg: TrainConfig
+) -> dict[str, str]:
+    """Log the last and best checkpoints and the depth and pose models; returns their URIs."""
+    logged: dict[str, str] = {}
+    best = min(
+        result.best_checkpoints,
+        key=lambda pair: pair[1].get("val_loss", float("inf")),
+        default=(None, None),
+    )[0]
+    for label, checkpoint in ((LAST, result.checkpoint), (BEST, best)):
+        if checkpoint is None or (label == BEST and checkpoint.path == result.checkpoint.path):
+            continue
+        with checkpoint.as_directory() as directory:
+            tracker.log_artifact(
+                Path(directory) / CHECKPOINT_FILE, f"{CHECKPOINT_ARTIFACTS}/{label}"
+            )
+    if result.checkpoint is None:
+        return logged
+    with result.checkpoint.as_directory() as directory:
+        saved = load_checkpoint(directory)
+    trained = checkpoint_config(saved)
+    model = build_sfm_model(trained)
+    load_weights(model, saved)
+    model.eval()
+    example = np.random.default_rng(0).random(
+        (EXAMPLE_BATCH, 3, trained.data.height, trained.data.width), dtype=np.float32
+    )
+    requirements = [f"torch=={torch.__version__.split('+')[0]}", f"numpy=={np.__version__}"]
+    logged[MODEL_DEPTH] = tracker.log_pytorch_model(
+        DepthPredictor(model), MODEL_DEPTH, (example,), requirements
+    )
+    logged[MODEL_POSE] = tracker.log_pytorch_model(
+        PosePredictor(model), MODEL_POSE, (example, example[:, :, :, ::-1].copy()), requirements
+    )
+    return logged
+
+
+# --- the job -------------------------------------------------------------------------------
+
+
+def _start_ray(worker_logs: bool) -> bool:
+    """Connect to ``$RAY_ADDRESS`` or start an embedded local Ray; True if we started it."""
+    if ray.is_initialized():
+        return False
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(log_to_driver=worker_logs)
+        return False
+    # Loopback only (ECOSYSTEM #20); set before Ray starts so workers inherit it.
+    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=worker_logs)
+    return True
+
+
+def say(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def run_job(stage: str, args: argparse.Namespace) -> int:
+    """Run one pre-train or fine-tune job from parsed arguments; returns the exit code."""
+    if stage not in STAGES:
+        raise ValueError(f"unknown stage {stage!r}")
+    preset = resolve_preset(args.preset, args.gpus_per_worker)
+    try:
+        cfg = load_config(preset, path=args.config, overrides=args.overrides)
+    except ValueError as error:
+        raise JobError(str(error)) from None
+    if args.workers < 1:
+        raise JobError("--workers must be at least 1")
+    shards = str(Path(args.shards).resolve())
+    summary = check_shards(shards, cfg, args.workers)
+    data = args.data or DATA_BY_SOURCE.get(summary.get("parameters", {}).get("source"), "data")
+    experiment = args.experiment or f"{stage}-{data}"
+
+    uri = None
+    if not args.no_mlflow:
+        try:
+            uri = tracking.resolve_tracking_uri(args.mlflow_uri)
+            tracking.init_store(uri)  # before any worker: health check, one-time schema
+        except (ValueError, tracking.TrackingStoreUnreachableError) as error:
+            raise JobError(str(error)) from None
+    storage = Path(args.storage).resolve()
+    run_name = args.run_name or stable_run_name(
+        experiment, cfg, summary["digest"], args.init_from, stage
+    )
+    run_dir = storage / run_name
+    initial = resolve_init_from(args.init_from, uri=uri, download_to=run_dir / "init")
+    validating = cfg.schedule.validate and has_split(shards, "val")
+
+    say(f"{stage}: resolved config (preset {preset}):")
+    say(json.dumps(to_dict(cfg), indent=1))
+    if cfg.schedule.validate and not validating:
+        say(f"note: {shards} has no 'val' split, so there is no validation")
+
+    tracker = tracking.Tracker(uri) if uri is not None else tracking.NullTracker()
+    tags = {
+        "stage": stage,
+        "data": data,
+        "preset": preset,
+        "dataset_digest": summary["digest"],
+        "shards": shards,
+        "ray_run_name": run_name,
+        "ray_storage": str(storage),
+        "code_version": code_version(),
+    }
+    if initial is not None:
+        tags["init_from"] = initial.checkpoint
+        if initial.run is not None and uri is not None:
+            tags |= lineage_tags(initial.run, uri)
+    params = {
+        **to_flat_dict(cfg),
+        "job.workers": args.workers,
+        "job.gpus_per_worker": args.gpus_per_worker,
+        "job.cpus_per_worker": args.cpus_per_worker,
+        "job.loader_workers": args.loader_workers,
+        "job.max_steps": args.max_steps,
+        "job.shards": shards,
+    }
+    run_id, resumed = open_run(
+        tracker,
+        uri,
+        run_dir / RUN_STATE_FILE,
+        experiment=experiment,
+        run_name=run_name,
+        tags=tags,
+        params=params,
+        dataset=(shards, Path(shards).name, summary["digest"]),
+    )
+    if run_id is not None:
+        _log_config_artifact(tracker, cfg)
+        if initial is not None and initial.run is not None:
+            tracking.set_run_tags(uri, initial.run["run_id"], {"finetuned_by": run_id})
+        say(f"mlflow: {'resumed' if resumed else 'new'} run {run_id} in {experiment!r} ({uri})")
+        say(f"dashboard: {tracking.dashboard_command(uri)}")
+
+    started_ray = _start_ray(args.worker_logs)
+    try:
+        check_cluster(args.workers, args.cpus_per_worker, args.gpus_per_worker)
+        job = JobSpec(
+            shards=shards,
+            storage=str(storage),
+            run_name=run_name,
+            workers=args.workers,
+            gpus_per_worker=args.gpus_per_worker,
+            cpus_per_worker=args.cpus_per_worker,
+            loader_workers=args.loader_workers,
+            max_steps=args.max_steps,
+            max_failures=args.max_failures,
+            init_from=initial.checkpoint if initial is not None else "",
+            tracking_uri=uri or "",
+            mlflow_run_id=run_id or "",
+        )
+        say(f"{stage}: {args.workers} workers, checkpoints in {run_dir}")
+        board = start_board()
+        printer = ProgressPrinter(board, cfg.optim.batch_size).start()
+        try:
+            result = fit(cfg, job, board)
+        finally:
+            printer.stop()
+        models = log_final(tracker, result, cfg)
+    except JobError:
+        tracker.end(tracking.RUN_FAILED)
+        raise
+    except Exception:
+        tracker.end(tracking.RUN_FAILED)
+        say(traceback.format_exc())
+        say(f"{stage}: FAILED (mlflow run {run_id} marked failed)")
+        return EXIT_FAILED
+    finally:
+        if started_ray:
+            ray.shutdown()
+    tracker.end(tracking.RUN_FINISHED)
+    metrics = result.metrics or {}
+    say(
+        f"{stage}: done at step {metrics.get('step')}; loss {metrics.get('loss', float('nan')):.4f}"
+        + (f", val_loss {metrics['val_loss']:.4f}" if "val_loss" in metrics else "")
+    )
+    say(f"checkpoint: {result.checkpoint.path if result.checkpoint else 'none'}")
+    if run_id is not None:
+        say(f"mlflow: run {run_id}; models {', '.join(models.values())}")
+        say(f"dashboard: {tracking.dashboard_command(uri)}")
+    return 0
+
+
+def _log_config_artifact(
+    tracker: tracking.Tracker | tracking.NullTracker, cfg: TrainConfig
+) -> None:
+    with tempfile.TemporaryDirectory(prefix="config-") as folder:
+        path = Path(folder) / "config.json"
+        path.write_text(json.dumps(to_dict(cfg), indent=2))
+        tracker.log_artifact(path)
+
+
+def main(stage: str, description: str, argv: list[str] | None = None) -> int:
+    parser = build_parser(stage, description)
+    args = parser.parse_args(argv)
+    try:
+        return run_job(stage, args)
+    except JobError as error:
+        parser.error(str(error))
+    return EXIT_FAILED  # unreachable: parser.error exits

@@ -1,0 +1,201 @@
+"""Held-out validation during training, and the picture a person wants to see of a step.
+
+``validate`` runs the model (eval mode: no augmentation) over an exact pass of the val split
+and returns the photometric objective and, when the shards carry ground truth, median-scaled
+depth metrics and the pose net's 5- and 3-frame snippet ATE, all computed by the evaluation
+code in ``pipeline.metrics`` (the numbers are those ``jobs/evaluate.py`` would report).
+
+Snippet ATE needs consecutive frames, but a shard sample is one (t-1, t, t+1) snippet. Samples
+of a session are chained back together: sample i is followed by the sample whose target is
+sample i's *next* frame (after dedup, a session's kept frames in order). Each unbroken chain
+gives a trajectory of its targets plus the last next frame, estimated by chaining the
+predicted ``T_next_cur`` (``pipeline.trajectory.chain_relative_transforms``).
+
+``sample_panel`` draws target, predicted inverse depth, the warped next frame and the
+auto-mask of one sample as an (H, 4W, 3) uint8 image for mlflow.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from models.losses import min_reprojection, per_source_photometric_errors
+from models.sfm import SfMModel
+from pipeline.metrics import eigen_depth_metrics, snippet_ate
+from pipeline.trajectory import chain_relative_transforms
+
+SNIPPET_LENGTHS = (5, 3)
+NEXT_CONTEXT = 1  # index of the t+1 context in CONTEXT_OFFSETS (-1, 1)
+PANEL_COLORMAP = cv2.COLORMAP_MAGMA
+
+
+@dataclass(frozen=True)
+class ChainedTrajectory:
+    """One unbroken run of consecutive samples of a session, as two (N, 4, 4) trajectories."""
+
+    session: str
+    gt: np.ndarray  # T_world_cam from the shards, (N, 4, 4)
+    est: np.ndarray  # chained predictions starting at identity, (N, 4, 4)
+
+
+def chain_samples(
+    sessions: Sequence[str],
+    frame_indices: Sequence[tuple[int, int, int]],
+    T_next_cur: np.ndarray,
+    poses: Sequence[np.ndarray],
+) -> list[ChainedTrajectory]:
+    """Rebuild trajectories from per-sample predictions and ground truth.
+
+    Args:
+        sessions: session of each sample.
+        frame_indices: (t-1, t, t+1) of each sample.
+        T_next_cur: (S, 4, 4) predicted motion from each target to its next frame.
+        poses: (3, 4, 4) ground-truth ``T_world_cam`` of each sample's three frames.
+
+    Returns:
+        One trajectory per unbroken chain of at least one sample (N >= 2 frames).
+    """
+    by_session: dict[str, list[int]] = defaultdict(list)
+    for index, session in enumerate(sessions):
+        by_session[session].append(index)
+    chains = []
+    for session, members in by_session.items():
+        members.sort(key=lambda i: frame_indices[i][1])
+        run: list[int] = []
+        for index in members:
+            if run and frame_indices[run[-1]][2] != frame_indices[index][1]:
+                chains.append(_chain(session, run, T_next_cur, poses))
+                run = []
+            run.append(index)
+        chains.append(_chain(session, run, T_next_cur, poses))
+    return chains
+
+
+def _chain(
+    session: str, run: list[int], T_next_cur: np.ndarray, poses: Sequence[np.ndarray]
+) -> ChainedTrajectory:
+    gt = np.stack([poses[i][1] for i in run] + [poses[run[-1]][2]])
+    return ChainedTrajectory(session, gt, chain_relative_transforms(T_next_cur[run]))
+
+
+def pooled_snippet_ate(chains: Iterable[ChainedTrajectory], num_frames: int) -> np.ndarray:
+    """Per-snippet ATE errors (metres) of every chain long enough for ``num_frames``."""
+    errors = [
+        snippet_ate(chain.gt, chain.est, num_frames).errors
+        for chain in chains
+        if len(chain.gt) >= num_frames
+    ]
+    return np.concatenate(errors) if errors else np.empty(0)
+
+
+def _resize_depth(depth: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(h, w) prediction resized to the GT's (H, W), as Eigen's protocol does."""
+    if depth.shape == shape:
+        return depth
+    return cv2.resize(depth, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+@torch.no_grad()
+def validate(
+    model: SfMModel, batches: Iterable[Mapping[str, Any]], device: torch.device | str = "cpu"
+) -> dict[str, float]:
+    """Validation metrics of ``model`` over ``batches`` (``collate_with_truth`` batches).
+
+    Returns:
+        ``val_loss``, ``val_photometric``, ``val_samples``; with GT depth in the shards also
+        ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m, no Garg
+        crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
+        ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
+        pooled over chains) where chains are long enough.
+    """
+    was_training = model.training
+    model.eval()
+    totals = {"loss": 0.0, "photometric": 0.0}
+    count = 0
+    sessions, indices, motions, poses, depth_gt, depth_pred = [], [], [], [], [], []
+    try:
+        for batch in batches:
+            out = model(
+                batch["rgb_tgt"].to(device), batch["rgb_ctx"].to(device), batch["K"].to(device)
+            )
+            size = len(batch["rgb_tgt"])
+            totals["loss"] += float(out.loss.total) * size
+            totals["photometric"] += float(out.loss.photometric) * size
+            count += size
+            predicted_depth = out.depth[:, 0].cpu().numpy()
+            motion = out.T_ctx_tgt[:, NEXT_CONTEXT].double().cpu().numpy()
+            for i in range(size):
+                if batch["depth_gt"][i] is not None:
+                    gt = batch["depth_gt"][i]
+                    depth_gt.append(gt)
+                    depth_pred.append(_resize_depth(predicted_depth[i], gt.shape))
+                if batch["poses"][i] is not None:
+                    sessions.append(batch["session"][i])
+                    indices.append(tuple(batch["frame_indices"][i]))
+                    motions.append(motion[i])
+                    poses.append(batch["poses"][i])
+    finally:
+        model.train(was_training)
+    if count == 0:
+        raise ValueError("validation got no samples")
+    metrics = {f"val_{name}": value / count for name, value in totals.items()}
+    metrics["val_samples"] = float(count)
+    if depth_gt:
+        depth = eigen_depth_metrics(depth_gt, depth_pred, garg_crop=False).metrics
+        metrics |= {"val_abs_rel": depth["abs_rel"], "val_a1": depth["a1"]}
+    if motions:
+        chains = chain_samples(sessions, indices, np.stack(motions), poses)
+        for num_frames in SNIPPET_LENGTHS:
+            errors = pooled_snippet_ate(chains, num_frames)
+            if len(errors):
+                metrics[f"val_ate{num_frames}_mean"] = float(errors.mean())
+                metrics[f"val_ate{num_frames}_std"] = float(errors.std())
+    return metrics
+
+
+def _to_uint8(image: torch.Tensor) -> np.ndarray:
+    """(3, H, W) in [0, 1] -> (H, W, 3) uint8."""
+    return (image.clamp(0, 1) * 255).round().byte().permute(1, 2, 0).cpu().numpy()
+
+
+def colorize(values: np.ndarray) -> np.ndarray:
+    """(H, W) values -> (H, W, 3) uint8 RGB, normalised to the 5th..95th percentile."""
+    low, high = np.percentile(values, [5, 95])
+    scaled = np.clip((values - low) / max(high - low, 1e-12), 0, 1)
+    bgr = cv2.applyColorMap((scaled * 255).astype(np.uint8), PANEL_COLORMAP)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+@torch.no_grad()
+def sample_panel(model: SfMModel, batch: Mapping[str, torch.Tensor]) -> np.ndarray:
+    """Target | inverse depth | next frame warped into the target | auto-mask, of sample 0.
+
+    The auto-mask is white where a warped source beat every unwarped one (the pixels that
+    train the networks, paper eq. 2). Eval mode: what the model predicts, not augmented.
+
+    Returns:
+        (H, 4W, 3) uint8 RGB.
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        tgt, ctx, K = (batch[name][:1] for name in ("rgb_tgt", "rgb_ctx", "K"))
+        out = model(tgt, ctx, K)
+        warped_errors = per_source_photometric_errors(
+            out.warped, tgt, ssim_weight=model.ssim_weight
+        )
+        identity_errors = per_source_photometric_errors(ctx, tgt, ssim_weight=model.ssim_weight)
+        automask = min_reprojection(warped_errors, identity_errors).automask[0, 0]
+    finally:
+        model.train(was_training)
+    inv_depth = (1.0 / out.depth[0, 0]).cpu().numpy()
+    mask = (automask.cpu().numpy().astype(np.uint8) * 255)[..., None].repeat(3, axis=2)
+    tiles = [_to_uint8(tgt[0]), colorize(inv_depth), _to_uint8(out.warped[0, NEXT_CONTEXT]), mask]
+    return np.concatenate(tiles, axis=1)
