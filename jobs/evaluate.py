@@ -22,10 +22,13 @@ import sys
 from pathlib import Path
 
 if __package__ in (None, ""):
-    # Run as `python jobs/NAME.py`: Python put jobs/ first on sys.path, where jobs/ingest.py
-    # would shadow the ingest package. Put the repository root there instead (it is also where
-    # `ray job submit --working-dir .` unpacks the code, installed or not).
+    # Run as `python jobs/NAME.py`: the repository root replaces jobs/ on sys.path, where
+    # jobs/ingest.py would shadow the ingest package (see jobs/_bootstrap.py).
     sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+from jobs._bootstrap import prepare_process
+
+prepare_process()  # before anything imports ray
 
 import argparse
 import json

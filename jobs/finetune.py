@@ -14,8 +14,13 @@ import sys
 from pathlib import Path
 
 if __package__ in (None, ""):
-    # Run as `python jobs/NAME.py`: put the repository root first on sys.path (see ingest.py).
+    # Run as `python jobs/NAME.py`: the repository root replaces jobs/ on sys.path, where
+    # jobs/ingest.py would shadow the ingest package (see jobs/_bootstrap.py).
     sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+from jobs._bootstrap import prepare_process
+
+prepare_process()  # before anything imports ray
 
 from pipeline.training_job import main
 

@@ -42,6 +42,7 @@ class BoardState:
     total_steps: int = 0
     ranks: dict[int, RankStatus] = field(default_factory=dict)
     attempts: int = 0
+    joins: list[tuple[int, int, int]] = field(default_factory=list)  # (attempt, rank, start step)
     loss: float | None = None
     samples_per_s: float | None = None
     updated_s: float = 0.0
@@ -52,15 +53,17 @@ class ProgressBoard:
 
     def __init__(self) -> None:
         self.state = BoardState()
-        self._pids: dict[int, int] = {}
 
     def join(self, rank: int, pid: int, start_step: int, total_steps: int) -> int:
-        """A rank starts (first start or restart); returns the attempt number (1-based)."""
-        if rank == 0:
-            self.state.attempts += 1
+        """A rank starts (first start or restart); returns its attempt number (1-based).
+
+        Counted per rank, so the order in which ranks of a new worker group join is moot.
+        """
+        attempt = 1 + sum(1 for _, joined, _ in self.state.joins if joined == rank)
+        self.state.attempts = max(self.state.attempts, attempt)
         self.state.total_steps = total_steps
-        attempt = max(self.state.attempts, 1)
         self.state.ranks[rank] = RankStatus(pid=pid, attempt=attempt, step=start_step)
+        self.state.joins.append((attempt, rank, start_step))
         self.state.updated_s = time.time()
         return attempt
 

@@ -190,7 +190,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
         seed=cfg.seed + state.step,
     )
     generator = torch.Generator(device=device).manual_seed(cfg.seed * 7919 + rank + state.step)
-    schedule = cfg.schedule
+    schedule, batch_size = cfg.schedule, cfg.optim.batch_size
     window = _Window()
     terms: dict[str, float] = {}
     while state.step < total:
@@ -203,16 +203,15 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
             window.add(finished - waited_since, started - waited_since)
             state.step += 1
             state.samples_seen += cfg.optim.batch_size
-            epoch_metrics = {}
             if state.step % steps_per_epoch == 0:
                 scheduler.step()
                 state.epoch += 1
-                epoch_metrics = {"epoch_time_s": finished - epoch_start, "epoch": state.epoch}
+                epoch_time = {"epoch_time_s": finished - epoch_start, "epoch": state.epoch}
+                tracker.log_metrics(epoch_time, state.step)
                 epoch_start = finished
             last = state.step == total
-            if state.step % schedule.log_every == 0 or last or epoch_metrics:
-                metrics = {**terms, **learning_rates(optimizer), **epoch_metrics}
-                metrics |= window.drain(cfg.optim.batch_size)
+            if state.step % schedule.log_every == 0 or last:
+                metrics = {**terms, **learning_rates(optimizer), **window.drain(batch_size)}
                 fresh = tracker.log_metrics(metrics, state.step)
                 if board is not None:
                     board.post.remote(

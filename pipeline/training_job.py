@@ -333,8 +333,8 @@ def _start_ray(worker_logs: bool) -> bool:
     if os.environ.get("RAY_ADDRESS"):
         ray.init(log_to_driver=worker_logs)
         return False
-    # Loopback only (ECOSYSTEM #20); set before Ray starts so workers inherit it.
-    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    # Loopback only when the job script set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 before
+    # importing ray (jobs/*.py do; ECOSYSTEM #20).
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=worker_logs)
     return True
 

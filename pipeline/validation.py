@@ -32,7 +32,10 @@ from pipeline.metrics import eigen_depth_metrics, snippet_ate
 from pipeline.trajectory import chain_relative_transforms
 
 SNIPPET_LENGTHS = (5, 3)
-NEXT_CONTEXT = 1  # index of the t+1 context in CONTEXT_OFFSETS (-1, 1)
+NEXT_OFFSET = 1  # the context whose motion is chained and whose warp is drawn: t+1
+# Validation draws the auto-mask's tie-break noise from its own fixed stream: the numbers do
+# not depend on when it runs, and training's random stream is left alone.
+VALIDATION_SEED = 0
 PANEL_COLORMAP = cv2.COLORMAP_MAGMA
 
 
@@ -115,6 +118,8 @@ def validate(
         ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
         pooled over chains) where chains are long enough.
     """
+    next_context = _next_context(model)
+    generator = torch.Generator(device=device).manual_seed(VALIDATION_SEED)
     was_training = model.training
     model.eval()
     totals = {"loss": 0.0, "photometric": 0.0}
@@ -123,14 +128,17 @@ def validate(
     try:
         for batch in batches:
             out = model(
-                batch["rgb_tgt"].to(device), batch["rgb_ctx"].to(device), batch["K"].to(device)
+                batch["rgb_tgt"].to(device),
+                batch["rgb_ctx"].to(device),
+                batch["K"].to(device),
+                generator=generator,
             )
             size = len(batch["rgb_tgt"])
             totals["loss"] += float(out.loss.total) * size
             totals["photometric"] += float(out.loss.photometric) * size
             count += size
             predicted_depth = out.depth[:, 0].cpu().numpy()
-            motion = out.T_ctx_tgt[:, NEXT_CONTEXT].double().cpu().numpy()
+            motion = out.T_ctx_tgt[:, next_context].double().cpu().numpy()
             for i in range(size):
                 if batch["depth_gt"][i] is not None:
                     gt = batch["depth_gt"][i]
@@ -160,6 +168,14 @@ def validate(
     return metrics
 
 
+def _next_context(model: SfMModel) -> int:
+    """Index of the t+1 context in the model's ``context_offsets``."""
+    offsets = tuple(model.context_offsets)
+    if NEXT_OFFSET not in offsets:
+        raise ValueError(f"validation chains t -> t+1 motion; context offsets are {offsets}")
+    return offsets.index(NEXT_OFFSET)
+
+
 def _to_uint8(image: torch.Tensor) -> np.ndarray:
     """(3, H, W) in [0, 1] -> (H, W, 3) uint8."""
     return (image.clamp(0, 1) * 255).round().byte().permute(1, 2, 0).cpu().numpy()
@@ -183,19 +199,23 @@ def sample_panel(model: SfMModel, batch: Mapping[str, torch.Tensor]) -> np.ndarr
     Returns:
         (H, 4W, 3) uint8 RGB.
     """
+    next_context = _next_context(model)
+    generator = torch.Generator(device=batch["rgb_tgt"].device).manual_seed(VALIDATION_SEED)
     was_training = model.training
     model.eval()
     try:
         tgt, ctx, K = (batch[name][:1] for name in ("rgb_tgt", "rgb_ctx", "K"))
-        out = model(tgt, ctx, K)
+        out = model(tgt, ctx, K, generator=generator)
         warped_errors = per_source_photometric_errors(
             out.warped, tgt, ssim_weight=model.ssim_weight
         )
         identity_errors = per_source_photometric_errors(ctx, tgt, ssim_weight=model.ssim_weight)
-        automask = min_reprojection(warped_errors, identity_errors).automask[0, 0]
+        automask = min_reprojection(warped_errors, identity_errors, generator=generator).automask[
+            0, 0
+        ]
     finally:
         model.train(was_training)
     inv_depth = (1.0 / out.depth[0, 0]).cpu().numpy()
     mask = (automask.cpu().numpy().astype(np.uint8) * 255)[..., None].repeat(3, axis=2)
-    tiles = [_to_uint8(tgt[0]), colorize(inv_depth), _to_uint8(out.warped[0, NEXT_CONTEXT]), mask]
+    tiles = [_to_uint8(tgt[0]), colorize(inv_depth), _to_uint8(out.warped[0, next_context]), mask]
     return np.concatenate(tiles, axis=1)

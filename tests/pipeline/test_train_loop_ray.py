@@ -5,11 +5,9 @@ Marked ``ray``: starts a local Ray in this process and shuts it down.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
-import ray
 
 from ingest.run import ingest_sequential
 from ingest.session import IngestOptions
@@ -41,14 +39,6 @@ def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     options = IngestOptions(max_samples_per_shard=6, val_fraction=0.0)
     ingest_sequential("sessions", root / "src", str(root / "shards"), options)
     return root / "shards"
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
 
 
 def test_two_workers_train_checkpoint_and_resume(
