@@ -27,7 +27,8 @@ TARGET_RATIO = 3.0
 JPEG_QUALITY = 95
 
 
-def _make_shards(root: Path, sessions: int, frames: int) -> Path:
+def make_bench_shards(root: Path, sessions: int, frames: int) -> Path:
+    """Synthetic fleet sessions at 320x320 ingested into 16-sample train shards."""
     write_dataset(
         SynthConfig(
             num_sequences=sessions,
@@ -63,7 +64,7 @@ def benchmark_loader(quick: bool) -> str:
     batch, height, width = cfg.optim.batch_size, cfg.data.height, cfg.data.width
     num_batches = 10 if quick else 30
     with tempfile.TemporaryDirectory(prefix="bench_loader_") as tmp:
-        out = _make_shards(Path(tmp), 2 if quick else 4, 40 if quick else 60)
+        out = make_bench_shards(Path(tmp), 2 if quick else 4, 40 if quick else 60)
         urls, _ = shard_urls(out, "train")
 
         def loader(workers: int):

@@ -97,7 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     ingest.add_argument("--quick", action="store_true")
     loader = sub.add_parser("loader", help="shard loader samples/s vs training at cpu preset")
     loader.add_argument("--quick", action="store_true")
-    for p in (model, synth, metrics, dedup, ingest, loader):
+    train = sub.add_parser("train", help="Ray Train samples/s: 1 vs 2 workers, DDP overhead")
+    train.add_argument("--quick", action="store_true")
+    for p in (model, synth, metrics, dedup, ingest, loader, train):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -122,10 +124,14 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_ingest import benchmark_ingest
 
         title, body = "Ingest throughput (ingest)", benchmark_ingest(args.quick)
-    else:
+    elif args.name == "loader":
         from jobs.bench_loader import benchmark_loader
 
         title, body = "Shard loader vs training (loader)", benchmark_loader(args.quick)
+    else:
+        from jobs.bench_train import benchmark_train
+
+        title, body = "Distributed training throughput (train)", benchmark_train(args.quick)
     print(body)
     if not args.no_write:
         write_section(args.name, title, body, command)

@@ -42,6 +42,9 @@ from pipeline.validation import sample_panel, validate
 # A collective that never completes fails after this long instead of Ray's 30 minutes
 # (ECOSYSTEM #8).
 COLLECTIVE_TIMEOUT_S = 300
+# Gradients live in DDP's communication buckets (no copy in and out per step), and the graph
+# is the same every step (static), which lets DDP skip its per-step unused-parameter search.
+DDP_OPTIONS = {"gradient_as_bucket_view": True, "static_graph": True}
 
 
 def train_step(
@@ -163,7 +166,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
             )
     elif job.init_from:
         load_weights(model, load_checkpoint(job.init_from))
-    ddp = ray.train.torch.prepare_model(model)
+    ddp = ray.train.torch.prepare_model(model, parallel_strategy_kwargs=DDP_OPTIONS)
 
     urls, num_samples = shard_urls(job.shards, "train")
     steps_per_epoch = batches_per_epoch(num_samples, world_size=world, batch_size=per_rank)
@@ -176,6 +179,14 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
         if job.tracking_uri and job.mlflow_run_id:
             tracker = Tracker(job.tracking_uri)
             tracker.resume(job.mlflow_run_id)
+            # What a worker really got: oversubscribed threads are a common silent slowdown.
+            tracker.set_tags(
+                {
+                    "worker.device": str(device),
+                    "worker.torch_threads": torch.get_num_threads(),
+                    "worker.world_size": world,
+                }
+            )
         if validation_available(cfg, job.shards):
             val_urls = shard_urls(job.shards, "val")[0]
     loader = make_train_loader(
