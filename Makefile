@@ -41,6 +41,7 @@ bench: setup
 	$(PY) jobs/benchmark.py dedup
 	$(PY) jobs/benchmark.py ingest
 	$(PY) jobs/benchmark.py loader
+	$(PY) jobs/benchmark.py train
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache
