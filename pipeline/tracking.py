@@ -432,6 +432,21 @@ def set_run_tags(uri: str, run_id: str, tags: Mapping[str, Any]) -> None:
         client.set_tag(run_id, key, str(value)[:MAX_TAG_VALUE_CHARS])
 
 
+def find_ingest_run(uri: str, digest: str, experiment: str = "ingest") -> str | None:
+    """The newest run of ``experiment`` that logged the dataset with this digest, if any."""
+    client = MlflowClient(tracking_uri=uri)
+    found = client.get_experiment_by_name(experiment)
+    if found is None:
+        return None
+    runs = client.search_runs(
+        [found.experiment_id],
+        filter_string=f"tags.dataset_digest = '{digest}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
+    return runs[0].info.run_id if runs else None
+
+
 def describe_run(uri: str, run_id: str) -> dict[str, str]:
     """Experiment id and name, run name and tags of a run (for lineage).
 

@@ -390,6 +390,9 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         "ray_storage": str(storage),
         "code_version": code_version(),
     }
+    ingest_run = tracking.find_ingest_run(uri, summary["digest"]) if uri is not None else None
+    if ingest_run is not None:  # the run that wrote these shards, when it is in this store
+        tags["ingest_run_id"] = ingest_run
     if initial is not None:
         tags["init_from"] = initial.checkpoint
         if initial.run is not None and uri is not None:

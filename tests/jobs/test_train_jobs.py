@@ -37,6 +37,7 @@ from pipeline.checkpoint import load_checkpoint
 from pipeline.config import load_config
 from pipeline.progress import start_board
 from pipeline.train_loop import JobSpec, fit
+from pipeline.training_job import JobError, check_cluster
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
@@ -253,3 +254,11 @@ def test_a_killed_worker_restarts_from_the_checkpoint_and_finishes(
     # Steps 5.. were replayed after the restart but each step is logged once.
     client = MlflowClient(tracking_uri=uri)
     assert _steps(client, run_id, "loss") == list(range(1, total + 1))
+
+
+def test_more_workers_than_the_cluster_can_place_is_refused(local_ray: None) -> None:
+    check_cluster(2, 1.0, 0.0)  # exactly the 2 CPUs the local cluster has
+    with pytest.raises(JobError, match="3 workers need 3 CPUs, the Ray cluster has 2"):
+        check_cluster(3, 1.0, 0.0)
+    with pytest.raises(JobError, match="need 1 GPUs, the Ray cluster has 0"):
+        check_cluster(1, 1.0, 1.0)

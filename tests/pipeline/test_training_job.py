@@ -179,3 +179,16 @@ def test_open_run_starts_once_then_resumes_the_same_run(tmp_path: Path) -> None:
     third, resumed = open_run(tracking.Tracker(other), other, state_file, **kwargs)
     assert not resumed and third != first
     assert open_run(tracking.NullTracker(), None, state_file, **kwargs) == (None, False)
+
+
+def test_the_ingest_run_of_a_dataset_is_found_by_its_digest(tmp_path: Path) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    tracking.init_store(uri)
+    assert tracking.find_ingest_run(uri, "abc") is None  # no ingest experiment yet
+    tracker = tracking.Tracker(uri)
+    run_id = tracker.start("ingest", tags={"dataset_digest": "abc"})
+    tracker.end()
+    tracker.start("ingest", tags={"dataset_digest": "other"})
+    tracker.end()
+    assert tracking.find_ingest_run(uri, "abc") == run_id
+    assert tracking.find_ingest_run(uri, "missing") is None
