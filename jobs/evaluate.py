@@ -6,7 +6,17 @@ Examples::
     python jobs/evaluate.py --gt poses/09.txt --est 09.txt --align snippet5 --json 09.json
     python jobs/evaluate.py --gt poses/00.txt --times times.txt --est 00_tum.txt --plot 00.png
 
-Works on any trajectory pair, like the devkit or evo: KITTI 12-column, 13-column (index + 12,
+Or evaluate a trained model (an mlflow run id or a checkpoint folder) on sequences with
+ground truth, laid out like the paper's Tables 2 and 3::
+
+    python jobs/evaluate.py --run <run id> --kitti-odometry DIR --sequences 09 10
+
+It runs the pose net pairwise over each sequence (batched, at the model's input size), chains
+the predictions, computes every metric below (and depth metrics where the sequence has GT
+depth), writes KITTI and TUM trajectories, metrics JSON and plots to ``--out``, and logs them
+as a linked run in mlflow experiment ``evaluate`` (``--no-mlflow`` to skip).
+
+Trajectory files work on any pair, like the devkit or evo: KITTI 12-column, 13-column (index + 12,
 frames may be missing) or TUM files, detected from the column count unless given. A TUM file is
 matched to a KITTI file by timestamps, so the KITTI side then needs ``--times``.
 
@@ -61,8 +71,24 @@ def build_parser() -> argparse.ArgumentParser:
         prog="evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     formats = ["auto", *FORMATS]
-    p.add_argument("--gt", required=True, type=Path, help="ground-truth trajectory file")
-    p.add_argument("--est", required=True, type=Path, help="estimated trajectory file")
+    p.add_argument("--gt", type=Path, help="ground-truth trajectory file")
+    p.add_argument("--est", type=Path, help="estimated trajectory file")
+    model = p.add_argument_group("evaluating a model (instead of --gt/--est)")
+    model.add_argument("--run", help="mlflow run id of a training job, or a checkpoint folder")
+    model.add_argument("--kitti-odometry", type=Path, help="KITTI odometry root (sequences/NN)")
+    model.add_argument("--source", default=None, help="another ingest source layout with GT poses")
+    model.add_argument("--input", type=Path, default=None, help="its root folder")
+    model.add_argument("--sequences", nargs="*", default=[], help="names (default: all)")
+    model.add_argument("--batch", type=int, default=16, help="frames per network pass")
+    model.add_argument(
+        "--depth-crop",
+        choices=("garg", "none"),
+        default="garg",
+        help="crop for depth metrics: garg (KITTI LiDAR convention) or none (full frame)",
+    )
+    model.add_argument("--out", type=Path, default=None, help="output folder (default data/eval)")
+    model.add_argument("--mlflow-uri", default=None, help="default: $MLFLOW_TRACKING_URI/local")
+    model.add_argument("--no-mlflow", action="store_true", help="log no evaluation run")
     p.add_argument(
         "--align",
         choices=ALIGN_MODES,
@@ -183,7 +209,14 @@ def format_report(report: OdometryReport, gt_name: str, est_name: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.run is not None:
+        from jobs.evaluate_model import evaluate_run  # torch only when a model is evaluated
+
+        return evaluate_run(args, parser)
+    if args.gt is None or args.est is None:
+        parser.error("give --gt and --est (trajectory files), or --run with --kitti-odometry")
     try:
         gt, est, valid = poses_from_files(args)
         report = evaluate_odometry(

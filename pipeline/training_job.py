@@ -23,7 +23,6 @@ import os
 import sys
 import tempfile
 import traceback
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +43,13 @@ from pipeline.checkpoint import (
 from pipeline.config import PRESETS, TrainConfig, load_config, to_dict, to_flat_dict
 from pipeline.dataset import batches_per_epoch, has_split, read_summary, shard_urls
 from pipeline.export import EXAMPLE_BATCH, DepthPredictor, PosePredictor
+from pipeline.inference import (
+    BEST,
+    CHECKPOINT_ARTIFACTS,
+    LAST,
+    CheckpointSource,
+    resolve_checkpoint,
+)
 from pipeline.progress import ProgressPrinter, start_board
 from pipeline.train_loop import JobSpec, fit
 
@@ -60,8 +66,6 @@ DATA_BY_SOURCE = {
     "video": "video",
 }
 RUN_STATE_FILE = "mlflow_run.json"  # in <storage>/<run name>/: which mlflow run this job is
-CHECKPOINT_ARTIFACTS = "checkpoint"  # checkpoint/last, checkpoint/best in the mlflow run
-LAST, BEST = "last", "best"
 MODEL_DEPTH, MODEL_POSE = "depth", "pose"
 EXIT_FAILED = 1
 HASH_CHARS = 10
@@ -205,36 +209,16 @@ def stable_run_name(
 # --- initial weights -----------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class InitialWeights:
-    checkpoint: str  # local checkpoint folder the workers load
-    run: dict[str, str] | None  # the mlflow run it came from, if any
-
-
 def resolve_init_from(
     init_from: str, *, uri: str | None, download_to: Path
-) -> InitialWeights | None:
+) -> CheckpointSource | None:
     """A checkpoint folder/file, or an mlflow run id whose ``checkpoint/last`` is fetched."""
     if not init_from:
         return None
-    path = Path(init_from)
-    if path.exists():
-        folder = path if path.is_dir() else path.parent
-        try:
-            load_checkpoint(folder)
-        except ValueError as error:
-            raise JobError(f"--init-from {init_from}: {error}") from None
-        return InitialWeights(str(folder.resolve()), None)
-    if uri is None:
-        raise JobError(f"--init-from {init_from}: no such checkpoint, and mlflow is off")
     try:
-        run = tracking.describe_run(uri, init_from)
-        local = tracking.download_run_artifacts(
-            uri, init_from, f"{CHECKPOINT_ARTIFACTS}/{LAST}", download_to
-        )
+        return resolve_checkpoint(init_from, uri=uri, download_to=download_to)
     except ValueError as error:
         raise JobError(f"--init-from {init_from}: {error}") from None
-    return InitialWeights(str(local), run)
 
 
 # --- mlflow run ----------------------------------------------------------------------------
@@ -394,7 +378,7 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
     if ingest_run is not None:  # the run that wrote these shards, when it is in this store
         tags["ingest_run_id"] = ingest_run
     if initial is not None:
-        tags["init_from"] = initial.checkpoint
+        tags["init_from"] = initial.folder
         if initial.run is not None and uri is not None:
             tags |= lineage_tags(initial.run, uri)
     params = {
@@ -436,7 +420,7 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
             loader_workers=args.loader_workers,
             max_steps=args.max_steps,
             max_failures=args.max_failures,
-            init_from=initial.checkpoint if initial is not None else "",
+            init_from=initial.folder if initial is not None else "",
             tracking_uri=uri or "",
             mlflow_run_id=run_id or "",
         )

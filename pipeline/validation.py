@@ -28,10 +28,9 @@ import torch
 
 from models.losses import min_reprojection, per_source_photometric_errors
 from models.sfm import SfMModel
-from pipeline.metrics import eigen_depth_metrics, snippet_ate
+from pipeline.metrics import SNIPPET_LENGTHS, eigen_depth_metrics, snippet_ate
 from pipeline.trajectory import chain_relative_transforms
 
-SNIPPET_LENGTHS = (5, 3)
 NEXT_OFFSET = 1  # the context whose motion is chained and whose warp is drawn: t+1
 # Validation draws the auto-mask's tie-break noise from its own fixed stream: the numbers do
 # not depend on when it runs, and training's random stream is left alone.

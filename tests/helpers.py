@@ -130,3 +130,31 @@ def wall_and_ground_triplet(
         "depth_tgt": torch.from_numpy(frames[0][1])[None, None],
         "T_ctx_tgt": torch.from_numpy(T_ctx_tgt).float().unsqueeze(0),
     }
+
+
+TINY_MODEL = [
+    "data.height=32",
+    "data.width=48",
+    "depth_net.width_mult=0.25",
+    "pose_net.width_mult=0.25",
+]
+
+
+def tiny_checkpoint(folder, overrides=()):
+    """A checkpoint folder of an untrained 48x32 quarter-width model (fast to run)."""
+    from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
+    from pipeline.checkpoint import TrainState, save_checkpoint
+    from pipeline.config import load_config
+
+    cfg = load_config("cpu", overrides=[*TINY_MODEL, *overrides])
+    model = build_sfm_model(cfg)
+    optimizer = build_optimizer(cfg, model)
+    save_checkpoint(
+        folder,
+        model=model,
+        optimizer=optimizer,
+        scheduler=build_scheduler(cfg, optimizer),
+        state=TrainState(step=3),
+        cfg=cfg,
+    )
+    return folder

@@ -10,14 +10,13 @@ import shutil
 from pathlib import Path
 
 import pytest
+from helpers import TINY_MODEL, tiny_checkpoint
 from mlflow.tracking import MlflowClient
 
 from ingest.run import ingest_sequential
 from ingest.session import IngestOptions
 from ingest.synthetic import SynthConfig, write_dataset
 from pipeline import tracking
-from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
-from pipeline.checkpoint import TrainState, save_checkpoint
 from pipeline.config import load_config
 from pipeline.training_job import (
     JobError,
@@ -30,7 +29,7 @@ from pipeline.training_job import (
     stable_run_name,
 )
 
-TINY = ["data.height=32", "data.width=48", "depth_net.width_mult=0.25", "pose_net.width_mult=0.25"]
+TINY = TINY_MODEL
 
 
 @pytest.fixture(scope="module")
@@ -112,26 +111,11 @@ def test_finetune_requires_shards_and_init_from() -> None:
     assert build_parser("pretrain", "").parse_args([]).shards.endswith("d1m")
 
 
-def _tiny_checkpoint(folder: Path) -> Path:
-    cfg = load_config("cpu", overrides=TINY)
-    model = build_sfm_model(cfg)
-    optimizer = build_optimizer(cfg, model)
-    save_checkpoint(
-        folder,
-        model=model,
-        optimizer=optimizer,
-        scheduler=build_scheduler(cfg, optimizer),
-        state=TrainState(step=3),
-        cfg=cfg,
-    )
-    return folder
-
-
 def test_init_from_a_checkpoint_folder_file_or_mlflow_run(tmp_path: Path) -> None:
-    folder = _tiny_checkpoint(tmp_path / "ckpt")
-    assert resolve_init_from(str(folder), uri=None, download_to=tmp_path).checkpoint == str(folder)
+    folder = tiny_checkpoint(tmp_path / "ckpt")
+    assert resolve_init_from(str(folder), uri=None, download_to=tmp_path).folder == str(folder)
     by_file = resolve_init_from(str(folder / "checkpoint.pt"), uri=None, download_to=tmp_path)
-    assert by_file.checkpoint == str(folder) and by_file.run is None
+    assert by_file.folder == str(folder) and by_file.run is None
     assert resolve_init_from("", uri=None, download_to=tmp_path) is None
     with pytest.raises(JobError, match="mlflow is off"):
         resolve_init_from("0123abcd", uri=None, download_to=tmp_path)
@@ -147,7 +131,7 @@ def test_init_from_a_checkpoint_folder_file_or_mlflow_run(tmp_path: Path) -> Non
     tracker.log_artifact(folder / "checkpoint.pt", "checkpoint/last")
     tracker.end()
     initial = resolve_init_from(run_id, uri=uri, download_to=tmp_path / "dl")
-    assert (Path(initial.checkpoint) / "checkpoint.pt").is_file()
+    assert (Path(initial.folder) / "checkpoint.pt").is_file()
     assert initial.run["run_id"] == run_id and initial.run["experiment_name"] == "pretrain-test"
     tags = lineage_tags(initial.run, uri)
     assert tags["init_from_run_id"] == run_id

@@ -1,0 +1,190 @@
+"""Evaluate a trained model on sequences with ground truth, as the paper's Tables 2 and 3.
+
+For each sequence of a source layout (``kitti-odometry``, or any ``ingest.sources`` layout
+whose frames carry GT poses), the frames are read by the same adapter ingest uses (so PNG
+sources are JPEG-encoded once, as in training shards), decoded at the network size, and the
+pose net predicts every consecutive pair (``pipeline.inference.predict_sequence``). The
+chained trajectory is scored by ``pipeline.metrics.evaluate_odometry`` three times, with the
+alignments the paper's numbers need: none (snippet ATE aligns per snippet by itself), the
+iterative 5-frame snippet scaling (METHOD.md d.2) and one global scale. Frames with GT depth
+also get Eigen's depth metrics on the predicted depth (median scaled).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ingest.records import FrameRecord
+from ingest.sources import list_sessions, read_session
+from models.sfm import SfMModel
+from pipeline.config import TrainConfig
+from pipeline.dataset import decode_rgb
+from pipeline.inference import predict_sequence
+from pipeline.metrics import (
+    DEPTH_METRIC_NAMES,
+    OdometryReport,
+    depth_errors,
+    evaluate_odometry,
+)
+from pipeline.trajectory import chain_relative_transforms
+
+JPEG_QUALITY = 95  # as ingest stores PNG frames
+ALIGNMENTS = {"ate": "none", "snippet": "snippet5", "scale": "scale"}
+DepthCrop = str  # "garg" (KITTI LiDAR convention) or "none"
+
+
+@dataclass
+class SequenceEvaluation:
+    """Everything measured on one sequence."""
+
+    name: str
+    reports: dict[str, OdometryReport]  # keyed like ALIGNMENTS
+    est: np.ndarray  # (N, 4, 4) chained prediction, first frame at the origin
+    gt: np.ndarray  # (N, 4, 4)
+    timestamps: np.ndarray  # (N,) seconds (frame index / 10 Hz when the source has none)
+    frames_per_s: float
+    depth: dict[str, float] = field(default_factory=dict)  # mean Eigen metrics, if GT depth
+    depth_images: int = 0
+    depth_samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+
+    def metrics(self) -> dict[str, float]:
+        """Flat metric dict (the JSON/mlflow view)."""
+        ate, snippet, scale = (self.reports[k] for k in ("ate", "snippet", "scale"))
+        values = {
+            "ate5_mean": ate.ate5.mean,
+            "ate5_std": ate.ate5.std,
+            "ate3_mean": ate.ate3.mean,
+            "ate3_std": ate.ate3.std,
+            "t_rel_snippet": snippet.drift.t_rel,
+            "r_rel_snippet": snippet.drift.r_rel,
+            "t_rel_scale": scale.drift.t_rel,
+            "r_rel_scale": scale.drift.r_rel,
+            "segments": float(scale.drift.segments),
+            "ate_sim3_rmse": ate.ate_sim3.rmse,
+            "pose_fps": self.frames_per_s,
+            "frames": float(len(self.gt)),
+        }
+        values |= {f"depth_{name}": value for name, value in self.depth.items()}
+        return values
+
+
+def sequence_refs(source: str, root: str, names: Sequence[str]) -> list[Any]:
+    """The adapter's sessions named ``names`` (all when empty), in the order asked for.
+
+    Raises:
+        ValueError: a name that the source does not have (listing the ones it has).
+    """
+    refs = {ref.name: ref for ref in list_sessions(source, root)}
+    missing = [name for name in names if name not in refs]
+    if missing:
+        raise ValueError(f"{root} has no {source} sequence(s) {missing}; it has {sorted(refs)}")
+    return [refs[name] for name in names] if names else list(refs.values())
+
+
+def _check(record: FrameRecord) -> FrameRecord:
+    if record.rejected is not None:
+        raise ValueError(f"{record.source_path}: {record.detail or record.rejected}")
+    if record.pose is None:
+        raise ValueError(f"{record.source_path}: no ground-truth pose, so nothing to score")
+    return record
+
+
+def evaluate_sequence(
+    model: SfMModel,
+    cfg: TrainConfig,
+    ref: Any,
+    *,
+    batch_size: int,
+    depth_crop: DepthCrop = "garg",
+    depth_samples: int = 3,
+    on_progress: Callable[[int], None] | None = None,
+) -> SequenceEvaluation:
+    """Predict and score one sequence (see the module docstring)."""
+    size = (cfg.data.width, cfg.data.height)
+    poses: list[np.ndarray] = []
+    stamps: list[float | None] = []
+    pending_depth: dict[int, np.ndarray] = {}
+    rows: list[dict[str, float]] = []
+    samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    images: dict[int, np.ndarray] = {}
+
+    def frames() -> Iterator[np.ndarray]:
+        for index, record in enumerate(read_session(ref, jpeg_quality=JPEG_QUALITY)):
+            _check(record)
+            poses.append(record.pose)
+            stamps.append(record.timestamp_s)
+            image = decode_rgb(record.jpeg, size)
+            if record.depth is not None:
+                pending_depth[index] = record.depth
+                if len(samples) + len(images) < depth_samples:
+                    images[index] = image
+            yield image
+
+    def on_depth(index: int, predicted: np.ndarray) -> None:
+        gt = pending_depth.pop(index, None)
+        if gt is None:
+            return
+        resized = cv2.resize(predicted, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_LINEAR)
+        errors, _ = depth_errors(gt, resized, garg_crop=depth_crop == "garg")
+        rows.append(errors)
+        if index in images:
+            samples.append((images.pop(index), predicted, gt))
+
+    prediction = predict_sequence(
+        model, frames(), batch_size=batch_size, on_depth=on_depth, on_progress=on_progress
+    )
+    gt = np.stack(poses)
+    est = chain_relative_transforms(prediction.T_next_prev)
+    reports = {key: evaluate_odometry(gt, est, align=mode) for key, mode in ALIGNMENTS.items()}
+    timestamps = np.array(
+        [i / 10.0 if t is None else t for i, t in enumerate(stamps)], dtype=np.float64
+    )
+    depth = {name: float(np.mean([row[name] for row in rows])) for name in DEPTH_METRIC_NAMES}
+    return SequenceEvaluation(
+        name=ref.name,
+        reports=reports,
+        est=est,
+        gt=gt,
+        timestamps=timestamps,
+        frames_per_s=prediction.frames_per_s,
+        depth=depth if rows else {},
+        depth_images=len(rows),
+        depth_samples=samples,
+    )
+
+
+def _cell(value: float, digits: int = 4) -> str:
+    return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
+
+
+def format_table(results: Sequence[SequenceEvaluation]) -> str:
+    """Rows of the paper's Table 2 (snippet ATE) and Table 3 (drift), one column per sequence."""
+    width = 20
+    header = f"{'':<34}" + "".join(f"{'Seq. ' + r.name:>{width}}" for r in results)
+    rows = [
+        ("ATE 5 frames (m)", lambda m: f"{_cell(m['ate5_mean'])} +- {_cell(m['ate5_std'])}"),
+        ("ATE 3 frames (m)", lambda m: f"{_cell(m['ate3_mean'])} +- {_cell(m['ate3_std'])}"),
+        ("t_rel (%), 5-frame snippet scaling", lambda m: _cell(m["t_rel_snippet"], 2)),
+        ("r_rel (deg/100 m), snippet scaling", lambda m: _cell(m["r_rel_snippet"], 2)),
+        ("t_rel (%), global scale", lambda m: _cell(m["t_rel_scale"], 2)),
+        ("r_rel (deg/100 m), global scale", lambda m: _cell(m["r_rel_scale"], 2)),
+        ("segments (100-800 m)", lambda m: f"{int(m['segments'])}"),
+        ("ATE RMSE Sim(3) (m)", lambda m: _cell(m["ate_sim3_rmse"], 3)),
+        ("pose inference (frames/s)", lambda m: _cell(m["pose_fps"], 1)),
+    ]
+    if any(r.depth for r in results):
+        rows += [
+            ("depth abs rel", lambda m: _cell(m.get("depth_abs_rel", math.nan))),
+            ("depth delta < 1.25", lambda m: _cell(m.get("depth_a1", math.nan))),
+        ]
+    metrics = [r.metrics() for r in results]
+    lines = [header]
+    for label, cell in rows:
+        lines.append(f"{label:<34}" + "".join(f"{cell(m):>{width}}" for m in metrics))
+    return "\n".join(lines)

@@ -1,0 +1,155 @@
+"""Run a trained model over a sequence: load it, predict pairwise motion and depth, batched.
+
+Used by ``jobs/evaluate.py --run`` and ``jobs/infer.py``. A model comes from a checkpoint
+folder (or its ``checkpoint.pt``) or from an mlflow run id, whose ``checkpoint/last``
+artifact is downloaded; the network is rebuilt from the config stored in the checkpoint, so
+nothing else has to match.
+
+``predict_sequence`` streams frames at the network's input size in chunks of ``batch_size``:
+the depth net runs once per frame (a frame's disparity serves both pairs it belongs to) and the
+pose net once per consecutive pair (t, t+1), giving ``T_{t+1}_t`` in the project's convention
+(``models/geometry.py``), ready for ``pipeline.trajectory.chain_relative_transforms``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from models.sfm import SfMModel
+from pipeline import tracking
+from pipeline.build import build_sfm_model
+from pipeline.checkpoint import checkpoint_config, load_checkpoint, load_weights
+from pipeline.config import TrainConfig
+
+# A training run's artifacts (pipeline.training_job logs them at the end).
+CHECKPOINT_ARTIFACTS = "checkpoint"
+LAST, BEST = "last", "best"
+DEFAULT_BATCH = 16
+
+
+@dataclass(frozen=True)
+class CheckpointSource:
+    folder: str  # local checkpoint folder
+    run: dict[str, str] | None  # the mlflow run it came from (``tracking.describe_run``)
+
+
+def resolve_checkpoint(source: str, *, uri: str | None, download_to: Path) -> CheckpointSource:
+    """A checkpoint folder or file as given, or an mlflow run id's ``checkpoint/last``.
+
+    Raises:
+        ValueError: neither an existing checkpoint nor a run of the store (with its reason).
+    """
+    path = Path(source)
+    if path.exists():
+        folder = path if path.is_dir() else path.parent
+        load_checkpoint(folder)  # fails early, naming the file, if it is not a checkpoint
+        return CheckpointSource(str(folder.resolve()), None)
+    if uri is None:
+        raise ValueError(f"{source}: no such checkpoint, and mlflow is off")
+    run = tracking.describe_run(uri, source)
+    local = tracking.download_run_artifacts(
+        uri, source, f"{CHECKPOINT_ARTIFACTS}/{LAST}", download_to
+    )
+    return CheckpointSource(str(local), run)
+
+
+def load_model(folder: str | Path) -> tuple[SfMModel, TrainConfig]:
+    """The trained model of a checkpoint folder, in eval mode, with its config."""
+    checkpoint = load_checkpoint(folder)
+    cfg = checkpoint_config(checkpoint)
+    model = build_sfm_model(cfg)
+    load_weights(model, checkpoint)
+    return model.eval(), cfg
+
+
+@dataclass(frozen=True)
+class SequencePrediction:
+    T_next_prev: np.ndarray  # (N-1, 4, 4) float64 T_{t+1}_t for every consecutive pair
+    num_frames: int
+    seconds: float  # wall time of the network passes (decoding included)
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.num_frames / self.seconds if self.seconds > 0 else float("nan")
+
+
+def _chunks(frames: Iterable[np.ndarray], size: int) -> Iterator[torch.Tensor]:
+    chunk: list[np.ndarray] = []
+    for frame in frames:
+        chunk.append(frame)
+        if len(chunk) == size:
+            yield torch.from_numpy(np.stack(chunk)).permute(0, 3, 1, 2)
+            chunk = []
+    if chunk:
+        yield torch.from_numpy(np.stack(chunk)).permute(0, 3, 1, 2)
+
+
+@torch.no_grad()
+def predict_sequence(
+    model: SfMModel,
+    frames: Iterable[np.ndarray],
+    *,
+    batch_size: int = DEFAULT_BATCH,
+    on_depth: Callable[[int, np.ndarray], None] | None = None,
+    on_progress: Callable[[int], None] | None = None,
+) -> SequencePrediction:
+    """Pairwise motion of consecutive frames (and optionally every frame's depth).
+
+    Args:
+        model: a trained ``SfMModel`` (put in eval mode here).
+        frames: (H, W, 3) float32 RGB in [0, 1] at the model's input size, in time order.
+        batch_size: frames per network pass.
+        on_depth: called with (frame index, (H, W) depth in network units) for every frame.
+        on_progress: called with the number of frames done after every chunk.
+
+    Raises:
+        ValueError: fewer than 2 frames.
+    """
+    model.eval()
+    needs_disp = model.pose_net.two_stream or on_depth is not None
+    motions: list[torch.Tensor] = []
+    last_image: torch.Tensor | None = None  # (1, 3, H, W) of the previous chunk
+    last_disp: torch.Tensor | None = None
+    done = 0
+    start = time.perf_counter()
+    for images in _chunks(frames, batch_size):
+        disp = model.depth_net(images)[0] if needs_disp else None  # (B, 1, H, W)
+        if on_depth is not None:
+            depth = (1.0 / model.inv_depth(disp))[:, 0].numpy()
+            for offset, frame_depth in enumerate(depth):
+                on_depth(done + offset, frame_depth)
+        if last_image is not None:
+            firsts = torch.cat([last_image, images[:-1]])
+            seconds = images
+            disp_firsts = None if disp is None else torch.cat([last_disp, disp[:-1]])
+            disp_seconds = disp
+        else:
+            firsts, seconds = images[:-1], images[1:]
+            disp_firsts = None if disp is None else disp[:-1]
+            disp_seconds = None if disp is None else disp[1:]
+        if len(firsts):
+            two_stream = model.pose_net.two_stream
+            motions.append(
+                model.predict_pose(
+                    firsts,
+                    seconds,
+                    disp_firsts if two_stream else None,
+                    disp_seconds if two_stream else None,
+                )
+            )
+        last_image = images[-1:]
+        last_disp = None if disp is None else disp[-1:]
+        done += len(images)
+        if on_progress is not None:
+            on_progress(done)
+    if done < 2:
+        raise ValueError(f"a trajectory needs at least 2 frames, got {done}")
+    return SequencePrediction(
+        torch.cat(motions).double().numpy(), done, time.perf_counter() - start
+    )
