@@ -42,6 +42,7 @@ bench: setup
 	$(PY) jobs/benchmark.py ingest
 	$(PY) jobs/benchmark.py loader
 	$(PY) jobs/benchmark.py train
+	$(PY) jobs/benchmark.py infer
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

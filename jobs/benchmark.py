@@ -99,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     loader.add_argument("--quick", action="store_true")
     train = sub.add_parser("train", help="Ray Train samples/s: 1 vs 2 workers, DDP overhead")
     train.add_argument("--quick", action="store_true")
-    for p in (model, synth, metrics, dedup, ingest, loader, train):
+    infer = sub.add_parser("infer", help="pose inference frames/s at 320x320 (paper preset)")
+    infer.add_argument("--quick", action="store_true")
+    for p in (model, synth, metrics, dedup, ingest, loader, train, infer):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -128,6 +130,10 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_loader import benchmark_loader
 
         title, body = "Shard loader vs training (loader)", benchmark_loader(args.quick)
+    elif args.name == "infer":
+        from jobs.bench_infer import benchmark_infer
+
+        title, body = "Pose inference speed (infer)", benchmark_infer(args.quick)
     else:
         from jobs.bench_train import benchmark_train
 
