@@ -21,18 +21,18 @@ demo: setup
 	$(PY) jobs/demo.py
 
 test: setup
-	$(PY) -m ruff check models ingest pipeline jobs tests
+	$(PY) -m ruff check models ingest pipeline jobs tests infra
 	$(PY) -m pytest -q
 
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow and not ray"
 
 lint: setup
-	$(PY) -m ruff check models ingest pipeline jobs tests
-	$(PY) -m ruff format --check models ingest pipeline jobs tests
+	$(PY) -m ruff check models ingest pipeline jobs tests infra
+	$(PY) -m ruff format --check models ingest pipeline jobs tests infra
 
 format: setup
-	$(PY) -m ruff format models ingest pipeline jobs tests
+	$(PY) -m ruff format models ingest pipeline jobs tests infra
 
 bench: setup
 	$(PY) jobs/benchmark.py model

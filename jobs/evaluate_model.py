@@ -19,8 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ingest.records import FrameRecord, SessionRef
+from ingest.sources import list_sessions, read_session
 from pipeline import tracking
-from pipeline.evaluation import SequenceEvaluation, evaluate_sequence, format_table, sequence_refs
+from pipeline.evaluation import EvalFrame, SequenceEvaluation, evaluate_sequence, format_table
 from pipeline.inference import load_model, resolve_checkpoint
 from pipeline.trajectory import format_kitti, format_tum
 from pipeline.validation import colorize
@@ -29,6 +31,29 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO_ROOT / "data" / "eval"
 EXPERIMENT = "evaluate"
 EXIT_BAD_INPUT = 2
+JPEG_QUALITY = 95  # PNG frames are JPEG-encoded as ingest stores them
+
+
+def sequence_refs(source: str, root: str, names: list[str]) -> list[SessionRef]:
+    """The adapter's sessions named ``names`` (all when empty), in the order asked for.
+
+    Raises:
+        ValueError: a name that the source does not have (listing the ones it has).
+    """
+    refs = {ref.name: ref for ref in list_sessions(source, root)}
+    missing = [name for name in names if name not in refs]
+    if missing:
+        raise ValueError(f"{root} has no {source} sequence(s) {missing}; it has {sorted(refs)}")
+    return [refs[name] for name in names] if names else list(refs.values())
+
+
+def eval_frame(record: FrameRecord) -> EvalFrame:
+    """A source frame as evaluation takes it; a rejected or GT-less frame is an error."""
+    if record.rejected is not None:
+        raise ValueError(f"{record.source_path}: {record.detail or record.rejected}")
+    if record.pose is None:
+        raise ValueError(f"{record.source_path}: no ground-truth pose, so nothing to score")
+    return EvalFrame(record.jpeg, record.pose, record.timestamp_s, record.depth)
 
 
 def _progress(name: str) -> Callable[[int], None]:
@@ -104,7 +129,8 @@ def evaluate_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
                     evaluate_sequence(
                         model,
                         cfg,
-                        ref,
+                        ref.name,
+                        map(eval_frame, read_session(ref, jpeg_quality=JPEG_QUALITY)),
                         batch_size=args.batch,
                         depth_crop=args.depth_crop,
                         on_progress=_progress(ref.name),

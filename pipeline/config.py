@@ -136,7 +136,7 @@ def cpu_preset() -> TrainConfig:
 
     The learning-rate schedule keeps the paper's shape (halve at 40 % of training); patch
     sides scale with the resolution automatically (32-40 px at 128x128). Smoothness weight
-    1e-3 (monodepth2) instead of the paper's 0.1: in `python jobs/demo.py` (300 steps on
+    1e-3 (monodepth2) instead of the paper's 0.1: in the first, single-process demo (300 steps on
     synthetic KITTI-path sequences, 2026-12-14) 0.1 flattened depth to a constant (held-out
     abs rel 0.665 = the constant baseline) while 1e-3 reached 0.618. One short trial, to be
     settled by the learning benchmark's ablation.

@@ -1,9 +1,9 @@
 """Evaluate a trained model on sequences with ground truth, as the paper's Tables 2 and 3.
 
-For each sequence of a source layout (``kitti-odometry``, or any ``ingest.sources`` layout
-whose frames carry GT poses), the frames are read by the same adapter ingest uses (so PNG
-sources are JPEG-encoded once, as in training shards), decoded at the network size, and the
-pose net predicts every consecutive pair (``pipeline.inference.predict_sequence``). The
+A sequence arrives as ``EvalFrame``s (JPEG bytes, GT pose, optional GT depth, timestamp; the
+job reads them with ingest's source adapters, so PNG sources are JPEG-encoded once, as in the
+training shards). They are decoded at the network size, and the pose net predicts every
+consecutive pair (``pipeline.inference.predict_sequence``). The
 chained trajectory is scored by ``pipeline.metrics.evaluate_odometry`` three times, with the
 alignments the paper's numbers need: none (snippet ATE aligns per snippet by itself), the
 iterative 5-frame snippet scaling (METHOD.md d.2) and one global scale. Frames with GT depth
@@ -13,15 +13,12 @@ also get Eigen's depth metrics on the predicted depth (median scaled).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import cv2
 import numpy as np
 
-from ingest.records import FrameRecord
-from ingest.sources import list_sessions, read_session
 from models.sfm import SfMModel
 from pipeline.config import TrainConfig
 from pipeline.dataset import decode_rgb
@@ -34,9 +31,18 @@ from pipeline.metrics import (
 )
 from pipeline.trajectory import chain_relative_transforms
 
-JPEG_QUALITY = 95  # as ingest stores PNG frames
 ALIGNMENTS = {"ate": "none", "snippet": "snippet5", "scale": "scale"}
 DepthCrop = str  # "garg" (KITTI LiDAR convention) or "none"
+
+
+@dataclass(frozen=True)
+class EvalFrame:
+    """One frame of a sequence with its ground truth."""
+
+    jpeg: bytes
+    pose: np.ndarray  # (4, 4) T_world_cam
+    timestamp_s: float | None = None
+    depth: np.ndarray | None = None  # (H, W) metres, 0 = no value
 
 
 @dataclass
@@ -74,31 +80,11 @@ class SequenceEvaluation:
         return values
 
 
-def sequence_refs(source: str, root: str, names: Sequence[str]) -> list[Any]:
-    """The adapter's sessions named ``names`` (all when empty), in the order asked for.
-
-    Raises:
-        ValueError: a name that the source does not have (listing the ones it has).
-    """
-    refs = {ref.name: ref for ref in list_sessions(source, root)}
-    missing = [name for name in names if name not in refs]
-    if missing:
-        raise ValueError(f"{root} has no {source} sequence(s) {missing}; it has {sorted(refs)}")
-    return [refs[name] for name in names] if names else list(refs.values())
-
-
-def _check(record: FrameRecord) -> FrameRecord:
-    if record.rejected is not None:
-        raise ValueError(f"{record.source_path}: {record.detail or record.rejected}")
-    if record.pose is None:
-        raise ValueError(f"{record.source_path}: no ground-truth pose, so nothing to score")
-    return record
-
-
 def evaluate_sequence(
     model: SfMModel,
     cfg: TrainConfig,
-    ref: Any,
+    name: str,
+    sequence: Iterable[EvalFrame],
     *,
     batch_size: int,
     depth_crop: DepthCrop = "garg",
@@ -115,8 +101,7 @@ def evaluate_sequence(
     images: dict[int, np.ndarray] = {}
 
     def frames() -> Iterator[np.ndarray]:
-        for index, record in enumerate(read_session(ref, jpeg_quality=JPEG_QUALITY)):
-            _check(record)
+        for index, record in enumerate(sequence):
             poses.append(record.pose)
             stamps.append(record.timestamp_s)
             image = decode_rgb(record.jpeg, size)
@@ -147,7 +132,7 @@ def evaluate_sequence(
     )
     depth = {name: float(np.mean([row[name] for row in rows])) for name in DEPTH_METRIC_NAMES}
     return SequenceEvaluation(
-        name=ref.name,
+        name=name,
         reports=reports,
         est=est,
         gt=gt,

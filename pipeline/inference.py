@@ -22,7 +22,6 @@ import numpy as np
 import torch
 
 from models.sfm import SfMModel
-from pipeline import tracking
 from pipeline.build import build_sfm_model
 from pipeline.checkpoint import checkpoint_config, load_checkpoint, load_weights
 from pipeline.config import TrainConfig
@@ -52,6 +51,8 @@ def resolve_checkpoint(source: str, *, uri: str | None, download_to: Path) -> Ch
         return CheckpointSource(str(folder.resolve()), None)
     if uri is None:
         raise ValueError(f"{source}: no such checkpoint, and mlflow is off")
+    from pipeline import tracking  # mlflow is slow to import; a local checkpoint needs none
+
     run = tracking.describe_run(uri, source)
     local = tracking.download_run_artifacts(
         uri, source, f"{CHECKPOINT_ARTIFACTS}/{LAST}", download_to

@@ -324,7 +324,19 @@ def _start_ray(worker_logs: bool) -> bool:
 
 
 def say(message: str) -> None:
+    """Progress and diagnostics: stderr. Results (run id, checkpoint) go to stdout."""
     print(message, file=sys.stderr, flush=True)
+
+
+def format_config(cfg: TrainConfig) -> str:
+    """One line per config section, ``key=value`` pairs (the full tree is logged as params)."""
+    sections: dict[str, list[str]] = {}
+    for key, value in to_flat_dict(cfg).items():
+        section, _, name = key.partition(".")
+        sections.setdefault(section if name else "", []).append(f"{name or key}={value}")
+    return "\n".join(
+        f"  {section or 'run'}: {' '.join(pairs)}" for section, pairs in sections.items()
+    )
 
 
 def run_job(stage: str, args: argparse.Namespace) -> int:
@@ -358,8 +370,7 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
     initial = resolve_init_from(args.init_from, uri=uri, download_to=run_dir / "init")
     validating = cfg.schedule.validate and has_split(shards, "val")
 
-    say(f"{stage}: resolved config (preset {preset}):")
-    say(json.dumps(to_dict(cfg), indent=1))
+    say(f"{stage}: resolved config (preset {preset}):\n{format_config(cfg)}")
     if cfg.schedule.validate and not validating:
         say(f"note: {shards} has no 'val' split, so there is no validation")
 
@@ -445,14 +456,14 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
             ray.shutdown()
     tracker.end(tracking.RUN_FINISHED)
     metrics = result.metrics or {}
-    say(
+    print(
         f"{stage}: done at step {metrics.get('step')}; loss {metrics.get('loss', float('nan')):.4f}"
         + (f", val_loss {metrics['val_loss']:.4f}" if "val_loss" in metrics else "")
     )
-    say(f"checkpoint: {result.checkpoint.path if result.checkpoint else 'none'}")
+    print(f"checkpoint: {result.checkpoint.path if result.checkpoint else 'none'}")
     if run_id is not None:
-        say(f"mlflow: run {run_id}; models {', '.join(models.values())}")
-        say(f"dashboard: {tracking.dashboard_command(uri)}")
+        print(f"mlflow: run {run_id}; models {', '.join(models.values())}")
+        print(f"dashboard: {tracking.dashboard_command(uri)}", flush=True)
     return 0
 
 
