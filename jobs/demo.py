@@ -130,6 +130,9 @@ def main(argv: list[str] | None = None) -> int:
     tracking_uri = tracking.resolve_tracking_uri()
     tracking.init_store(tracking_uri)
     DEMO_DATA.mkdir(parents=True, exist_ok=True)
+    # A fresh demo every time: the same data would otherwise resume the finished runs
+    # (stable run names), which is what a user's resubmission should do, not a demo.
+    shutil.rmtree(DEMO_DATA / "runs", ignore_errors=True)
     sources = synthesize(DEMO_DATA, args.scale)
     fleet_shards, kitti_shards = DEMO_DATA / "fleet_shards", DEMO_DATA / "kitti_shards"
     run([PY, RAY_HEAD, "start"])
