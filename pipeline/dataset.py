@@ -7,6 +7,11 @@ All ranks therefore take the same number of steps whatever the shard sizes, whic
 (an uneven count deadlocks the all-reduce until the gloo timeout). The number of batches comes
 from ingest's ``summary.json`` (``batches_per_epoch``).
 
+Shards are read from a local folder or an object-store URI (``s3://``, ``gs://``, ...,
+through pyarrow's filesystems, configured by the usual environment such as
+``AWS_ENDPOINT_URL``): ``open_shard`` replaces webdataset's own opener, which knows no object
+stores.
+
 Each DataLoader worker decodes JPEGs with OpenCV (one thread each), resizes to the network
 size with ``INTER_AREA`` and scales the intrinsics with ``models.geometry.scale_intrinsics``
 (the same half-pixel rule as everywhere else). Samples follow ``ingest.schema``; the batch
@@ -23,8 +28,10 @@ from typing import Any
 
 import cv2
 import numpy as np
+import pyarrow.fs as pafs
 import torch
 import webdataset as wds
+from webdataset.tariterators import group_by_keys, tar_file_expander
 
 from ingest.schema import CONTEXT_OFFSETS, SCHEMA_VERSION, decode_sample
 from models.geometry import scale_intrinsics
@@ -52,19 +59,47 @@ def batches_per_epoch(num_samples: int, *, world_size: int, batch_size: int) -> 
 SUMMARY_FILE = "summary.json"
 
 
+def is_uri(location: str | Path) -> bool:
+    """An object-store (or ``file://``) URI rather than a local path."""
+    return "://" in str(location)
+
+
+def join_location(root: str | Path, name: str) -> str:
+    """``root/name`` for local folders and URIs alike."""
+    return f"{str(root).rstrip('/')}/{name}" if is_uri(root) else str(Path(root) / name)
+
+
+def open_shard(location: str) -> Any:
+    """A readable binary stream of a local file or an object-store URI."""
+    if not is_uri(location):
+        return open(location, "rb")
+    filesystem, path = pafs.FileSystem.from_uri(location)
+    return filesystem.open_input_stream(path)
+
+
+def _exists(location: str) -> bool:
+    if not is_uri(location):
+        return Path(location).is_file()
+    filesystem, path = pafs.FileSystem.from_uri(location)
+    return filesystem.get_file_info(path).type == pafs.FileType.File
+
+
 def read_summary(shards_root: str | Path) -> dict[str, Any]:
-    """Ingest's ``summary.json`` of ``shards_root``, checked against this reader.
+    """Ingest's ``summary.json`` of ``shards_root`` (folder or URI), checked against this reader.
 
     Raises:
-        ValueError: no summary (not an ingest output folder), or one of another schema
-            version (the shards would not decode).
+        ValueError: no summary (not an ingest output), or one of another schema version (the
+            shards would not decode).
     """
-    root = Path(shards_root)
-    summary_path = root / SUMMARY_FILE
-    if not summary_path.is_file():
-        raise ValueError(f"{summary_path} does not exist: is {root} an ingest output folder?")
+    summary_path = join_location(shards_root, SUMMARY_FILE)
+    if not _exists(summary_path):
+        raise ValueError(
+            f"{summary_path} does not exist: is {shards_root} an ingest output folder?"
+        )
+    with open_shard(summary_path) as stream:
+        text = stream.read().decode()
     try:
-        summary = json.loads(summary_path.read_text())
+        summary = json.loads(text)
     except json.JSONDecodeError as error:
         raise ValueError(f"{summary_path} is not valid JSON ({error})") from None
     version = summary.get("schema_version")
@@ -77,25 +112,36 @@ def read_summary(shards_root: str | Path) -> dict[str, Any]:
 
 
 def shard_urls(shards_root: str | Path, split: str) -> tuple[list[str], int]:
-    """Shard paths of a split and its sample count, from ingest's ``summary.json``."""
-    root = Path(shards_root)
-    summary = read_summary(root)
+    """Shard locations of a split and its sample count, from ingest's ``summary.json``."""
+    summary = read_summary(shards_root)
     shards = [s for s in summary["shards"] if s["split"] == split and s["num_samples"] > 0]
     if not shards:
         raise ValueError(
-            f"{root} has no '{split}' shards (summary.json lists "
+            f"{shards_root} has no '{split}' shards (summary.json lists "
             f"{sorted({s['split'] for s in summary['shards']})})"
         )
-    missing = [s["name"] for s in shards if not (root / s["name"]).is_file()]
+    urls = [join_location(shards_root, s["name"]) for s in shards]
+    missing = [url for url in urls if not _exists(url)]
     if missing:
-        raise ValueError(f"{root}: summary.json lists shards that do not exist: {missing[:5]}")
-    return [str(root / s["name"]) for s in shards], sum(s["num_samples"] for s in shards)
+        raise ValueError(
+            f"{shards_root}: summary.json lists shards that do not exist: {missing[:5]}"
+        )
+    return urls, sum(s["num_samples"] for s in shards)
 
 
 def has_split(shards_root: str | Path, split: str) -> bool:
     """Whether ingest wrote any non-empty shard of ``split``."""
     summary = read_summary(shards_root)
     return any(s["split"] == split and s["num_samples"] > 0 for s in summary["shards"])
+
+
+def _shard_samples(src: Any, handler: Any = wds.reraise_exception) -> Any:
+    """webdataset's ``tarfile_to_samples`` with ``open_shard`` as the opener."""
+    streams = ({**shard, "stream": open_shard(shard["url"])} for shard in src)
+    return group_by_keys(tar_file_expander(streams, handler=handler), handler=handler)
+
+
+shard_to_samples = wds.pipelinefilter(_shard_samples)
 
 
 def decode_rgb(data: bytes, size: tuple[int, int]) -> np.ndarray:
@@ -173,7 +219,7 @@ def make_val_loader(
     """
     return wds.DataPipeline(
         wds.SimpleShardList(list(urls)),
-        wds.tarfile_to_samples(),
+        shard_to_samples(),
         wds.slice(max_samples),
         wds.map(functools.partial(sample_to_tensors, height=height, width=width, with_truth=True)),
         wds.batched(batch_size, collation_fn=collate_with_truth, partial=True),
@@ -217,7 +263,7 @@ def make_train_loader(
         wds.ResampledShards(
             own, seed=seed, deterministic=True, worker_seed=functools.partial(_worker_seed, rank)
         ),
-        wds.tarfile_to_samples(),
+        shard_to_samples(),
         wds.shuffle(shuffle_buffer, initial=min(SHUFFLE_INITIAL, shuffle_buffer), seed=seed),
         wds.map(functools.partial(sample_to_tensors, height=height, width=width)),
         wds.batched(batch_size, collation_fn=collate, partial=False),

@@ -41,7 +41,7 @@ from pipeline.checkpoint import (
     load_weights,
 )
 from pipeline.config import PRESETS, TrainConfig, load_config, to_dict, to_flat_dict
-from pipeline.dataset import batches_per_epoch, has_split, read_summary, shard_urls
+from pipeline.dataset import batches_per_epoch, has_split, is_uri, read_summary, shard_urls
 from pipeline.export import EXAMPLE_BATCH, DepthPredictor, PosePredictor
 from pipeline.inference import (
     BEST,
@@ -350,7 +350,8 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         raise JobError(str(error)) from None
     if args.workers < 1:
         raise JobError("--workers must be at least 1")
-    shards = str(Path(args.shards).resolve())
+    # A Ray job's CWD is temporary: local paths become absolute; URIs stay as they are.
+    shards = args.shards if is_uri(args.shards) else str(Path(args.shards).resolve())
     summary = check_shards(shards, cfg, args.workers)
     data = args.data or DATA_BY_SOURCE.get(summary.get("parameters", {}).get("source"), "data")
     experiment = args.experiment or f"{stage}-{data}"
@@ -409,7 +410,7 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         run_name=run_name,
         tags=tags,
         params=params,
-        dataset=(shards, Path(shards).name, summary["digest"]),
+        dataset=(shards, shards.rstrip("/").rsplit("/", 1)[-1], summary["digest"]),
     )
     if run_id is not None:
         _log_config_artifact(tracker, cfg)
