@@ -101,7 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--quick", action="store_true")
     infer = sub.add_parser("infer", help="pose inference frames/s at 320x320 (paper preset)")
     infer.add_argument("--quick", action="store_true")
-    for p in (model, synth, metrics, dedup, ingest, loader, train, infer):
+    learning = sub.add_parser("learning", help="learned model vs baselines, the paper's ablation")
+    learning.add_argument("--quick", action="store_true", help="a plumbing check (minutes)")
+    learning.add_argument("--steps", type=int, default=None, help="steps per ablation arm")
+    learning.add_argument("--sweep", action="store_true", help="add the augmentation sweep")
+    for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -130,6 +134,11 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_loader import benchmark_loader
 
         title, body = "Shard loader vs training (loader)", benchmark_loader(args.quick)
+    elif args.name == "learning":
+        from jobs.bench_learning import benchmark_learning
+
+        title = "Learning: the model against baselines, and the ablation (learning)"
+        body = benchmark_learning(args.quick, args.steps, args.sweep)
     elif args.name == "infer":
         from jobs.bench_infer import benchmark_infer
 

@@ -124,23 +124,46 @@ def evaluate_sequence(
     prediction = predict_sequence(
         model, frames(), batch_size=batch_size, on_depth=on_depth, on_progress=on_progress
     )
-    gt = np.stack(poses)
-    est = chain_relative_transforms(prediction.T_next_prev)
-    reports = {key: evaluate_odometry(gt, est, align=mode) for key, mode in ALIGNMENTS.items()}
-    timestamps = np.array(
-        [i / 10.0 if t is None else t for i, t in enumerate(stamps)], dtype=np.float64
+    result = score_trajectory(
+        name, np.stack(poses), prediction.T_next_prev, stamps, frames_per_s=prediction.frames_per_s
     )
-    depth = {name: float(np.mean([row[name] for row in rows])) for name in DEPTH_METRIC_NAMES}
+    if rows:
+        result.depth = mean_depth_metrics(rows)
+        result.depth_images = len(rows)
+    result.depth_samples = samples
+    return result
+
+
+def mean_depth_metrics(rows: Sequence[dict[str, float]]) -> dict[str, float]:
+    """Eigen's protocol: per-image metrics, averaged over images."""
+    return {name: float(np.mean([row[name] for row in rows])) for name in DEPTH_METRIC_NAMES}
+
+
+def score_trajectory(
+    name: str,
+    gt: np.ndarray,
+    T_next_prev: np.ndarray,
+    timestamps: Sequence[float | None] | None = None,
+    *,
+    frames_per_s: float = math.nan,
+) -> SequenceEvaluation:
+    """Every odometry number of chained motions ``T_next_prev`` (N-1, 4, 4) against ``gt``.
+
+    The same scoring for a model's predictions and for baselines (zero motion, a constant
+    straight-ahead step), so they are compared by one piece of code.
+    """
+    est = chain_relative_transforms(T_next_prev)
+    reports = {key: evaluate_odometry(gt, est, align=mode) for key, mode in ALIGNMENTS.items()}
+    stamps = timestamps if timestamps is not None else [None] * len(gt)
     return SequenceEvaluation(
         name=name,
         reports=reports,
         est=est,
         gt=gt,
-        timestamps=timestamps,
-        frames_per_s=prediction.frames_per_s,
-        depth=depth if rows else {},
-        depth_images=len(rows),
-        depth_samples=samples,
+        timestamps=np.array(
+            [i / 10.0 if t is None else t for i, t in enumerate(stamps)], dtype=np.float64
+        ),
+        frames_per_s=frames_per_s,
     )
 
 
