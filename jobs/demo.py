@@ -15,7 +15,7 @@
 
 Every command is printed before it runs. The Ray head it started is stopped at the end (also
 on failure or Ctrl-C). Data goes to ``data/demo/``, runs to the default mlflow store
-``data/mlflow/``. ``--scale N`` multiplies frames and steps (default 1: about 10 minutes on 2
+``data/mlflow/``. ``--scale N`` multiplies frames and steps (default 1: about 6 minutes on 2
 cores). The demo shows the machinery; a model that beats the baselines needs the budget of
 ``jobs/benchmark.py learning``.
 """
