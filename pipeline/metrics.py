@@ -41,6 +41,7 @@ Where each protocol comes from:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -159,7 +160,10 @@ def umeyama_alignment(src_xyz: np.ndarray, dst_xyz: np.ndarray, with_scale: bool
         S[2] = -1.0
     R = (U * S) @ Vt
     variance_src = np.mean(np.sum(src * src, axis=1))
-    scale = float(np.sum(D * S) / variance_src) if with_scale else 1.0
+    scale = 1.0
+    if with_scale:
+        # An estimate that never moves (a zero-motion baseline) has no scale to fit.
+        scale = float(np.sum(D * S) / variance_src) if variance_src > 0 else math.nan
     return Similarity(R, mean_dst - scale * R @ mean_src, scale)
 
 
