@@ -112,7 +112,7 @@ def evaluate_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     with tempfile.TemporaryDirectory(prefix="evaluate-") as tmp:
         try:
             checkpoint = resolve_checkpoint(args.run, uri=uri, download_to=Path(tmp))
-            model, cfg = load_model(checkpoint.folder)
+            model, cfg = load_model(checkpoint.path)
             refs = sequence_refs(source, str(root), args.sequences)
         except ValueError as error:
             print(f"evaluate: error: {error}", file=sys.stderr)
@@ -154,7 +154,7 @@ def evaluate_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
 
 def _log(uri, args, checkpoint, results, files, table, source: str, root: str) -> None:
     tracker = tracking.Tracker(uri)
-    tags = {"source": source, "input": root, "checkpoint": checkpoint.folder}
+    tags = {"source": source, "input": root, "checkpoint": checkpoint.path}
     if checkpoint.run is not None:
         tags["model_run_id"] = checkpoint.run["run_id"]
         tags["model_experiment"] = checkpoint.run["experiment_name"]

@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
                 None if Path(args.run).exists() else tracking.resolve_tracking_uri(args.mlflow_uri)
             )
             source = resolve_checkpoint(args.run, uri=uri, download_to=Path(tmp))
-            model, cfg = load_model(source.folder)
+            model, cfg = load_model(source.path)
         except ValueError as error:
             print(f"export: error: {error}", file=sys.stderr)
             return EXIT_BAD_INPUT

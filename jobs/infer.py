@@ -401,9 +401,9 @@ def load_trained_model(run: str, mlflow_uri: str | None) -> TrainedModel:
     # A run's checkpoint is only needed until the weights are in memory.
     with tempfile.TemporaryDirectory(prefix="infer-checkpoint-") as download_to:
         source = resolve_checkpoint(run, uri=uri, download_to=Path(download_to))
-        model, cfg = load_model(source.folder)
+        model, cfg = load_model(source.path)
     if source.run is None:
-        return TrainedModel(model, cfg, {"checkpoint": source.folder, "run": None})
+        return TrainedModel(model, cfg, {"checkpoint": source.path, "run": None})
     run_info = {k: v for k, v in source.run.items() if not k.startswith("tag.")}
     provenance = {
         "checkpoint": f"mlflow run {run}: checkpoint/last",

@@ -34,7 +34,7 @@ DEFAULT_BATCH = 16
 
 @dataclass(frozen=True)
 class CheckpointSource:
-    folder: str  # local checkpoint folder
+    path: str  # local checkpoint folder, or the checkpoint file given
     run: dict[str, str] | None  # the mlflow run it came from (``tracking.describe_run``)
 
 
@@ -46,9 +46,9 @@ def resolve_checkpoint(source: str, *, uri: str | None, download_to: Path) -> Ch
     """
     path = Path(source)
     if path.exists():
-        folder = path if path.is_dir() else path.parent
-        load_checkpoint(folder)  # fails early, naming the file, if it is not a checkpoint
-        return CheckpointSource(str(folder.resolve()), None)
+        # Kept as given (a file named e.g. best.pt stays that file, not its folder's default).
+        load_checkpoint(path)  # fails early, naming the file, if it is not a checkpoint
+        return CheckpointSource(str(path.resolve()), None)
     if uri is None:
         raise ValueError(f"{source}: no such checkpoint, and mlflow is off")
     from pipeline import tracking  # mlflow is slow to import; a local checkpoint needs none
@@ -60,9 +60,9 @@ def resolve_checkpoint(source: str, *, uri: str | None, download_to: Path) -> Ch
     return CheckpointSource(str(local), run)
 
 
-def load_model(folder: str | Path) -> tuple[SfMModel, TrainConfig]:
-    """The trained model of a checkpoint folder, in eval mode, with its config."""
-    checkpoint = load_checkpoint(folder)
+def load_model(location: str | Path) -> tuple[SfMModel, TrainConfig]:
+    """The trained model of a checkpoint folder or file, in eval mode, with its config."""
+    checkpoint = load_checkpoint(location)
     cfg = checkpoint_config(checkpoint)
     model = build_sfm_model(cfg)
     load_weights(model, checkpoint)

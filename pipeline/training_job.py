@@ -390,7 +390,7 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
     if ingest_run is not None:  # the run that wrote these shards, when it is in this store
         tags["ingest_run_id"] = ingest_run
     if initial is not None:
-        tags["init_from"] = initial.folder
+        tags["init_from"] = initial.path
         if initial.run is not None and uri is not None:
             tags |= lineage_tags(initial.run, uri)
     params = {
@@ -432,7 +432,7 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
             loader_workers=args.loader_workers,
             max_steps=args.max_steps,
             max_failures=args.max_failures,
-            init_from=initial.folder if initial is not None else "",
+            init_from=initial.path if initial is not None else "",
             tracking_uri=uri or "",
             mlflow_run_id=run_id or "",
         )

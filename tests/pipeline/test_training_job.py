@@ -113,9 +113,13 @@ def test_finetune_requires_shards_and_init_from() -> None:
 
 def test_init_from_a_checkpoint_folder_file_or_mlflow_run(tmp_path: Path) -> None:
     folder = tiny_checkpoint(tmp_path / "ckpt")
-    assert resolve_init_from(str(folder), uri=None, download_to=tmp_path).folder == str(folder)
+    assert resolve_init_from(str(folder), uri=None, download_to=tmp_path).path == str(folder)
     by_file = resolve_init_from(str(folder / "checkpoint.pt"), uri=None, download_to=tmp_path)
-    assert by_file.folder == str(folder) and by_file.run is None
+    assert by_file.path == str(folder / "checkpoint.pt") and by_file.run is None
+    # A checkpoint file of another name is that file, not its folder's checkpoint.pt.
+    other = folder / "best.pt"
+    shutil.copy(folder / "checkpoint.pt", other)
+    assert resolve_init_from(str(other), uri=None, download_to=tmp_path).path == str(other)
     assert resolve_init_from("", uri=None, download_to=tmp_path) is None
     with pytest.raises(JobError, match="mlflow is off"):
         resolve_init_from("0123abcd", uri=None, download_to=tmp_path)
@@ -131,7 +135,7 @@ def test_init_from_a_checkpoint_folder_file_or_mlflow_run(tmp_path: Path) -> Non
     tracker.log_artifact(folder / "checkpoint.pt", "checkpoint/last")
     tracker.end()
     initial = resolve_init_from(run_id, uri=uri, download_to=tmp_path / "dl")
-    assert (Path(initial.folder) / "checkpoint.pt").is_file()
+    assert (Path(initial.path) / "checkpoint.pt").is_file()
     assert initial.run["run_id"] == run_id and initial.run["experiment_name"] == "pretrain-test"
     tags = lineage_tags(initial.run, uri)
     assert tags["init_from_run_id"] == run_id
