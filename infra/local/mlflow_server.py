@@ -16,7 +16,6 @@ workers). The same jobs use it unchanged through ``MLFLOW_TRACKING_URI``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -37,9 +36,8 @@ def healthy(state: dict) -> bool:
 
 def start(state_dir: Path, port: int, store: Path) -> dict:
     store.mkdir(parents=True, exist_ok=True)
-    executable = Path(sys.executable).with_name("mlflow")
     command = [
-        str(executable) if executable.exists() else "mlflow",
+        service.executable("mlflow"),
         "server",
         "--backend-store-uri",
         f"sqlite:///{(store / 'mlflow.db').resolve()}",
@@ -85,11 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         stopped = service.stop(args.state_dir, NAME, marker=MARKER, group=True)
         print("mlflow server stopped" if stopped else "no mlflow server started from here")
     else:
-        state = service.read_state(args.state_dir, NAME)
-        if state is None or not service.alive(state["pid"]):
-            print("not running")
-            return 1
-        print(json.dumps({**state, "healthy": healthy(state)}, indent=2))
+        return service.print_status(args.state_dir, NAME, healthy)
     return 0
 
 

@@ -19,7 +19,6 @@ Then: ``RAY_ADDRESS=<gcs address>`` for ``ray.init`` (the training jobs), and
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -50,9 +49,8 @@ def healthy(state: dict) -> bool:
 
 
 def start(state_dir: Path, cpus: int, port: int, dashboard_port: int) -> dict:
-    beside = Path(sys.executable).with_name("ray")
     command = [
-        str(beside) if beside.exists() else "ray",
+        service.executable("ray"),
         "start",
         "--head",
         "--block",
@@ -111,11 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         stopped = service.stop(args.state_dir, NAME, marker=MARKER)
         print("ray head stopped" if stopped else "no ray head started from here")
     else:
-        state = service.read_state(args.state_dir, NAME)
-        if state is None or not service.alive(state["pid"]):
-            print("not running")
-            return 1
-        print(json.dumps({**state, "healthy": healthy(state)}, indent=2))
+        return service.print_status(args.state_dir, NAME, healthy)
     return 0
 
 

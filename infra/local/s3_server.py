@@ -15,7 +15,6 @@ creates the bucket and is idempotent; ``stop`` stops only the server it started.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import urllib.request
 from pathlib import Path
@@ -54,9 +53,7 @@ def create_bucket(endpoint: str, bucket: str) -> None:
 
 
 def start(state_dir: Path, port: int, bucket: str) -> dict:
-    executable = Path(sys.executable).with_name("moto_server")
-    command = [str(executable) if executable.exists() else "moto_server", "-H", HOST,
-               "-p", str(port)]  # fmt: skip
+    command = [service.executable("moto_server"), "-H", HOST, "-p", str(port)]
     state = service.start(
         state_dir,
         NAME,
@@ -92,14 +89,13 @@ def main(argv: list[str] | None = None) -> int:
         stopped = service.stop(args.state_dir, NAME, marker=MARKER, group=True)
         print("s3 server stopped" if stopped else "no s3 server started from here")
         return 0
-    state = service.read_state(args.state_dir, NAME)
-    if state is None or not service.alive(state["pid"]):
+    if args.action == "status":
+        return service.print_status(args.state_dir, NAME, healthy)
+    state = service.running(args.state_dir, NAME)
+    if state is None:
         print("not running", file=sys.stderr)
         return 1
-    if args.action == "env":
-        print("\n".join(f"export {k}={v}" for k, v in client_env(state).items()))
-    else:
-        print(json.dumps({**state, "healthy": healthy(state)}, indent=2))
+    print("\n".join(f"export {k}={v}" for k, v in client_env(state).items()))
     return 0
 
 

@@ -14,6 +14,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 import urllib.error
 import urllib.request
@@ -22,6 +23,12 @@ from pathlib import Path
 
 STOP_TIMEOUT_S = 60.0
 POLL_S = 1.0
+
+
+def executable(name: str) -> str:
+    """The console script ``name`` of this Python's environment, else from ``PATH``."""
+    beside = Path(sys.executable).with_name(name)
+    return str(beside) if beside.exists() else name
 
 
 def read_state(state_dir: Path, name: str) -> dict | None:
@@ -37,6 +44,22 @@ def alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def running(state_dir: Path, name: str) -> dict | None:
+    """The recorded state while its process is alive, else None."""
+    state = read_state(state_dir, name)
+    return state if state is not None and alive(state["pid"]) else None
+
+
+def print_status(state_dir: Path, name: str, healthy: Callable[[dict], bool]) -> int:
+    """Print the state and health as JSON (exit code 0), or "not running" (1)."""
+    state = running(state_dir, name)
+    if state is None:
+        print("not running")
+        return 1
+    print(json.dumps({**state, "healthy": healthy(state)}, indent=2))
+    return 0
 
 
 def runs_command(pid: int, marker: Sequence[str]) -> bool:
