@@ -32,13 +32,13 @@ import numpy as np
 
 from ingest.run import ingest_sequential
 from ingest.session import IngestOptions
-from ingest.sources import list_sessions, read_session
+from ingest.sources import read_session
 from ingest.synthetic import SynthConfig, write_dataset
-from jobs.evaluate_model import JPEG_QUALITY, eval_frame
+from jobs.evaluate_model import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline import tracking
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
 from pipeline.inference import load_model
-from pipeline.metrics import depth_errors
+from pipeline.metrics import depth_errors, format_metric
 
 REPO = Path(__file__).resolve().parents[1]
 TRAIN_PATHS, TEST_PATHS = ("00", "02", "05", "08"), ("09", "10")
@@ -106,11 +106,6 @@ def train_arm(name: str, overrides: list[str], data: dict[str, Path], steps: int
     return line.removeprefix("checkpoint: ")
 
 
-def _refs(root: Path, names: list[str] | None = None):
-    refs = list_sessions("kitti-odometry", root)
-    return [r for r in refs if names is None or r.name in names]
-
-
 def score_model(checkpoint: str, root: Path, names: list[str] | None = None) -> dict[str, float]:
     model, cfg = load_model(checkpoint)
     results = [
@@ -122,14 +117,14 @@ def score_model(checkpoint: str, root: Path, names: list[str] | None = None) -> 
             batch_size=16,
             depth_crop="none",
         )
-        for ref in _refs(root, names)
+        for ref in sequence_refs("kitti-odometry", str(root), names or [])
     ]
     return _pool([r.metrics() for r in results])
 
 
 def score_baselines(root: Path) -> dict[str, dict[str, float]]:
     zero, straight, depth_rows = [], [], []
-    for ref in _refs(root):
+    for ref in sequence_refs("kitti-odometry", str(root), []):
         frames = [eval_frame(record) for record in read_session(ref, jpeg_quality=JPEG_QUALITY)]
         gt = np.stack([f.pose for f in frames])
         for store, step in ((zero, np.eye(4)), (straight, STRAIGHT_STEP)):
@@ -164,8 +159,7 @@ def _pool(per_sequence: list[dict[str, float]]) -> dict[str, float]:
 
 
 def _cell(metrics: dict[str, float], key: str, digits: int = 3) -> str:
-    value = metrics.get(key, math.nan)
-    return "-" if math.isnan(value) else f"{value:.{digits}f}"
+    return format_metric(metrics.get(key, math.nan), digits)
 
 
 def benchmark_learning(quick: bool, steps: int | None, sweep: bool) -> str:

@@ -49,7 +49,8 @@ def make_bench_shards(root: Path, sessions: int, frames: int) -> Path:
     return out
 
 
-def _samples_per_second(loader, num_batches: int, batch_size: int) -> float:
+def samples_per_second(loader, num_batches: int, batch_size: int) -> float:
+    """Samples/s of a loader yielding ``num_batches``, after its first batch (worker start-up)."""
     iterator = iter(loader)
     next(iterator)  # workers started, first batch decoded: not part of the rate
     start = time.perf_counter()
@@ -81,7 +82,7 @@ def benchmark_loader(quick: bool) -> str:
             )
 
         rates = {
-            workers: _samples_per_second(loader(workers), num_batches, batch) for workers in (1, 2)
+            workers: samples_per_second(loader(workers), num_batches, batch) for workers in (1, 2)
         }
         torch.manual_seed(0)
         model = build_sfm_model(cfg)

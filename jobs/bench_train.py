@@ -27,7 +27,7 @@ import ray
 import torch
 from mlflow.tracking import MlflowClient
 
-from jobs.bench_loader import make_bench_shards
+from jobs.bench_loader import make_bench_shards, samples_per_second
 from pipeline import tracking
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import TrainConfig, config_from_dict, load_config, to_dict
@@ -55,6 +55,32 @@ def _config(per_rank_batch: int, workers: int, steps: int) -> TrainConfig:
     )
 
 
+def _loader(urls: list[str], cfg: TrainConfig, steps: int, rank: int = 0, world: int = 1):
+    """The training loader of one rank: ``cfg``'s batch split over ``world`` ranks."""
+    return make_train_loader(
+        urls,
+        rank=rank,
+        world_size=world,
+        batch_size=cfg.optim.batch_size // world,
+        num_batches=steps,
+        height=cfg.data.height,
+        width=cfg.data.width,
+        num_workers=1,
+        seed=0,
+    )
+
+
+def _median_step_s(model, optimizer, loader, generator: torch.Generator) -> float:
+    """Median wall seconds per ``train_step`` after the warm-up steps, data wait included."""
+    times, last = [], time.perf_counter()
+    for batch in loader:
+        train_step(model, optimizer, batch, generator=generator)
+        now = time.perf_counter()
+        times.append(now - last)
+        last = now
+    return statistics.median(times[WARMUP_WINDOWS * LOG_EVERY :])
+
+
 def plain_loop_step_s(urls: list[str], cfg: TrainConfig, steps: int) -> float:
     """Median seconds per step of a single-process loop with one thread (data wait included)."""
     threads = torch.get_num_threads()
@@ -64,26 +90,9 @@ def plain_loop_step_s(urls: list[str], cfg: TrainConfig, steps: int) -> float:
         model = build_sfm_model(cfg)
         optimizer = build_optimizer(cfg, model)
         generator = torch.Generator().manual_seed(0)
-        loader = make_train_loader(
-            urls,
-            rank=0,
-            world_size=1,
-            batch_size=cfg.optim.batch_size,
-            num_batches=steps,
-            height=cfg.data.height,
-            width=cfg.data.width,
-            num_workers=1,
-            seed=0,
-        )
-        times, last = [], time.perf_counter()
-        for batch in loader:
-            train_step(model, optimizer, batch, generator=generator)
-            now = time.perf_counter()
-            times.append(now - last)
-            last = now
+        return _median_step_s(model, optimizer, _loader(urls, cfg, steps), generator)
     finally:
         torch.set_num_threads(threads)
-    return statistics.median(times[WARMUP_WINDOWS * LOG_EVERY :])
 
 
 def _plain_process(urls: list[str], cfg_dict: dict, steps: int, results) -> None:
@@ -105,24 +114,8 @@ def _plain_ddp_process(
         optimizer = build_optimizer(cfg, model)
         ddp = torch.nn.parallel.DistributedDataParallel(model, **DDP_OPTIONS)
         generator = torch.Generator().manual_seed(rank)
-        loader = make_train_loader(
-            urls,
-            rank=rank,
-            world_size=2,
-            batch_size=cfg.optim.batch_size // 2,
-            num_batches=steps,
-            height=cfg.data.height,
-            width=cfg.data.width,
-            num_workers=1,
-            seed=0,
-        )
-        times, last = [], time.perf_counter()
-        for batch in loader:
-            train_step(ddp, optimizer, batch, generator=generator)
-            now = time.perf_counter()
-            times.append(now - last)
-            last = now
-        results.put((rank, statistics.median(times[WARMUP_WINDOWS * LOG_EVERY :])))
+        loader = _loader(urls, cfg, steps, rank=rank, world=2)
+        results.put((rank, _median_step_s(ddp, optimizer, loader, generator)))
     finally:
         torch.distributed.destroy_process_group()
 
@@ -181,25 +174,6 @@ def ray_step_s(shards: Path, cfg: TrainConfig, workers: int, steps: int, root: P
     return statistics.median(windows[WARMUP_WINDOWS:])
 
 
-def loader_samples_per_s(urls: list[str], cfg: TrainConfig, batches: int) -> float:
-    loader = make_train_loader(
-        urls,
-        rank=0,
-        world_size=1,
-        batch_size=cfg.optim.batch_size,
-        num_batches=batches,
-        height=cfg.data.height,
-        width=cfg.data.width,
-        num_workers=1,
-        seed=0,
-    )
-    iterator = iter(loader)
-    next(iterator)  # worker start-up is not part of the rate
-    start = time.perf_counter()
-    count = sum(1 for _ in iterator)
-    return count * cfg.optim.batch_size / (time.perf_counter() - start)
-
-
 def benchmark_train(quick: bool) -> str:
     tune_cpu_runtime()
     steps = 20 if quick else 40
@@ -213,7 +187,10 @@ def benchmark_train(quick: bool) -> str:
         plain_s = plain_loop_step_s(urls, single, steps)
         pair_s = two_processes_step_s(urls, single, steps, ddp=False)
         plain_ddp_s = two_processes_step_s(urls, double, steps, ddp=True)
-        loader_rate = loader_samples_per_s(urls, single, 30)
+        loader_batches = 30
+        loader_rate = samples_per_second(
+            _loader(urls, single, loader_batches), loader_batches, per_rank
+        )
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
         try:
             one_s = ray_step_s(shards, single, 1, steps, root / "one")

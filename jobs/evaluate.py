@@ -42,7 +42,6 @@ prepare_process()  # before anything imports ray
 
 import argparse
 import json
-import math
 
 import numpy as np
 
@@ -53,6 +52,7 @@ from pipeline.metrics import (
     OdometryReport,
     evaluate_odometry,
 )
+from pipeline.metrics import format_metric as _fmt  # short: the table lines below
 from pipeline.trajectory import (
     DEFAULT_MAX_TIME_DIFF_S,
     FORMATS,
@@ -167,10 +167,6 @@ def write_outputs(report: OdometryReport, args: argparse.Namespace) -> None:
 
         plot_odometry(report, args.plot, title=args.est.name)
         print(f"plot written to {args.plot}")
-
-
-def _fmt(value: float | None, digits: int = 4) -> str:
-    return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
 
 
 def format_report(report: OdometryReport, gt_name: str, est_name: str) -> str:

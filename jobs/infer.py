@@ -84,6 +84,7 @@ from models.geometry import scale_intrinsics
 from models.sfm import SfMModel
 from pipeline import tracking
 from pipeline.config import TrainConfig
+from pipeline.dataset import bgr_to_network
 from pipeline.inference import DEFAULT_BATCH, load_model, predict_sequence, resolve_checkpoint
 from pipeline.trajectory import (
     Trajectory,
@@ -242,18 +243,6 @@ def iter_frames_bgr(footage: Footage) -> Iterator[np.ndarray]:
             index += 1
     finally:
         capture.release()
-
-
-def to_network(bgr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 BGR -> float32 RGB in [0, 1] at ``size = (width, height)``.
-
-    The same steps as ``pipeline.dataset.decode_rgb`` (resize, then BGR -> RGB), so the network
-    sees inference frames exactly as it saw training frames.
-    """
-    if (bgr.shape[1], bgr.shape[0]) != size:
-        shrinking = size[0] * size[1] < bgr.shape[0] * bgr.shape[1]
-        bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
 
 
 # --- intrinsics -------------------------------------------------------------------------------
@@ -550,7 +539,7 @@ def run_inference(args: argparse.Namespace) -> dict[str, Any]:
 
     args.out.mkdir(parents=True, exist_ok=True)
     progress = Progress(footage.expected_frames)
-    frames = (to_network(bgr, size) for bgr in iter_frames_bgr(footage))
+    frames = (bgr_to_network(bgr, size) for bgr in iter_frames_bgr(footage))
     prediction = predict_sequence(
         trained.model,
         frames,

@@ -144,17 +144,26 @@ def _shard_samples(src: Any, handler: Any = wds.reraise_exception) -> Any:
 shard_to_samples = wds.pipelinefilter(_shard_samples)
 
 
-def decode_rgb(data: bytes, size: tuple[int, int]) -> np.ndarray:
-    """JPEG bytes -> (H, W, 3) float32 RGB in [0, 1] at ``size = (width, height)``."""
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if image is None:
-        raise ValueError("a shard frame does not decode as JPEG")
+def bgr_to_network(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 BGR -> float32 RGB in [0, 1] at ``size = (width, height)``.
+
+    Area averaging when shrinking, bilinear when enlarging: the one way frames reach the
+    networks, in training and in inference.
+    """
     if (image.shape[1], image.shape[0]) != size:
         shrinking = size[0] * size[1] < image.shape[0] * image.shape[1]
         image = cv2.resize(
             image, size, interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
         )
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
+
+
+def decode_rgb(data: bytes, size: tuple[int, int]) -> np.ndarray:
+    """JPEG bytes -> (H, W, 3) float32 RGB in [0, 1] at ``size = (width, height)``."""
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError("a shard frame does not decode as JPEG")
+    return bgr_to_network(image, size)
 
 
 def sample_to_tensors(

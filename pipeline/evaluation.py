@@ -16,7 +16,6 @@ import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from models.sfm import SfMModel
@@ -28,8 +27,10 @@ from pipeline.metrics import (
     OdometryReport,
     depth_errors,
     evaluate_odometry,
+    format_metric,
 )
 from pipeline.trajectory import chain_relative_transforms
+from pipeline.validation import resize_depth
 
 ALIGNMENTS = {"ate": "none", "snippet": "snippet5", "scale": "scale"}
 DepthCrop = str  # "garg" (KITTI LiDAR convention) or "none"
@@ -115,8 +116,9 @@ def evaluate_sequence(
         gt = pending_depth.pop(index, None)
         if gt is None:
             return
-        resized = cv2.resize(predicted, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_LINEAR)
-        errors, _ = depth_errors(gt, resized, garg_crop=depth_crop == "garg")
+        errors, _ = depth_errors(
+            gt, resize_depth(predicted, gt.shape), garg_crop=depth_crop == "garg"
+        )
         rows.append(errors)
         if index in images:
             samples.append((images.pop(index), predicted, gt))
@@ -167,29 +169,31 @@ def score_trajectory(
     )
 
 
-def _cell(value: float, digits: int = 4) -> str:
-    return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
-
-
 def format_table(results: Sequence[SequenceEvaluation]) -> str:
     """Rows of the paper's Table 2 (snippet ATE) and Table 3 (drift), one column per sequence."""
     width = 20
     header = f"{'':<34}" + "".join(f"{'Seq. ' + r.name:>{width}}" for r in results)
     rows = [
-        ("ATE 5 frames (m)", lambda m: f"{_cell(m['ate5_mean'])} +- {_cell(m['ate5_std'])}"),
-        ("ATE 3 frames (m)", lambda m: f"{_cell(m['ate3_mean'])} +- {_cell(m['ate3_std'])}"),
-        ("t_rel (%), 5-frame snippet scaling", lambda m: _cell(m["t_rel_snippet"], 2)),
-        ("r_rel (deg/100 m), snippet scaling", lambda m: _cell(m["r_rel_snippet"], 2)),
-        ("t_rel (%), global scale", lambda m: _cell(m["t_rel_scale"], 2)),
-        ("r_rel (deg/100 m), global scale", lambda m: _cell(m["r_rel_scale"], 2)),
+        (
+            "ATE 5 frames (m)",
+            lambda m: f"{format_metric(m['ate5_mean'])} +- {format_metric(m['ate5_std'])}",
+        ),
+        (
+            "ATE 3 frames (m)",
+            lambda m: f"{format_metric(m['ate3_mean'])} +- {format_metric(m['ate3_std'])}",
+        ),
+        ("t_rel (%), 5-frame snippet scaling", lambda m: format_metric(m["t_rel_snippet"], 2)),
+        ("r_rel (deg/100 m), snippet scaling", lambda m: format_metric(m["r_rel_snippet"], 2)),
+        ("t_rel (%), global scale", lambda m: format_metric(m["t_rel_scale"], 2)),
+        ("r_rel (deg/100 m), global scale", lambda m: format_metric(m["r_rel_scale"], 2)),
         ("segments (100-800 m)", lambda m: f"{int(m['segments'])}"),
-        ("ATE RMSE Sim(3) (m)", lambda m: _cell(m["ate_sim3_rmse"], 3)),
-        ("pose inference (frames/s)", lambda m: _cell(m["pose_fps"], 1)),
+        ("ATE RMSE Sim(3) (m)", lambda m: format_metric(m["ate_sim3_rmse"], 3)),
+        ("pose inference (frames/s)", lambda m: format_metric(m["pose_fps"], 1)),
     ]
     if any(r.depth for r in results):
         rows += [
-            ("depth abs rel", lambda m: _cell(m.get("depth_abs_rel", math.nan))),
-            ("depth delta < 1.25", lambda m: _cell(m.get("depth_a1", math.nan))),
+            ("depth abs rel", lambda m: format_metric(m.get("depth_abs_rel", math.nan))),
+            ("depth delta < 1.25", lambda m: format_metric(m.get("depth_a1", math.nan))),
         ]
     metrics = [r.metrics() for r in results]
     lines = [header]

@@ -431,6 +431,11 @@ def drift_per_speed(segments: SegmentErrors) -> dict[int, Drift]:
     }
 
 
+def format_metric(value: float | None, digits: int = 4) -> str:
+    """A metric for a table: ``digits`` decimals, ``-`` where it is undefined (None or NaN)."""
+    return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
+
+
 # Snippet ATE -----------------------------------------------------------------------------
 
 

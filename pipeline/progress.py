@@ -16,7 +16,6 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -128,10 +127,9 @@ class ProgressPrinter:
         batch_size: int,
         stream: TextIO = sys.stderr,
         interval_s: float = POLL_INTERVAL_S,
-        on_state: Callable[[BoardState], None] | None = None,
     ) -> None:
         self.board, self.batch_size, self.stream = board, batch_size, stream
-        self.interval_s, self.on_state = interval_s, on_state
+        self.interval_s = interval_s
         self.last: BoardState | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="progress", daemon=True)
@@ -149,8 +147,6 @@ class ProgressPrinter:
             self.last = ray.get(self.board.snapshot.remote(), timeout=10)
         except (ray.exceptions.RayError, TimeoutError):
             return None
-        if self.on_state is not None:
-            self.on_state(self.last)
         return self.last
 
     def _emit(self, text: str, final: bool = False) -> None:

@@ -41,7 +41,7 @@ from pipeline.checkpoint import (
     load_weights,
 )
 from pipeline.config import PRESETS, TrainConfig, load_config, to_dict, to_flat_dict
-from pipeline.dataset import batches_per_epoch, has_split, is_uri, read_summary, shard_urls
+from pipeline.dataset import batches_per_epoch, is_uri, read_summary, shard_urls
 from pipeline.export import EXAMPLE_BATCH, DepthPredictor, PosePredictor
 from pipeline.inference import (
     BEST,
@@ -51,7 +51,7 @@ from pipeline.inference import (
     resolve_checkpoint,
 )
 from pipeline.progress import ProgressPrinter, start_board
-from pipeline.train_loop import JobSpec, fit
+from pipeline.train_loop import JobSpec, fit, validation_available
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_STORAGE = REPO_ROOT / "data" / "runs"
@@ -369,7 +369,7 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
     )
     run_dir = storage / run_name
     initial = resolve_init_from(args.init_from, uri=uri, download_to=run_dir / "init")
-    validating = cfg.schedule.validate and has_split(shards, "val")
+    validating = validation_available(cfg, shards)
 
     say(f"{stage}: resolved config (preset {preset}):\n{format_config(cfg)}")
     if cfg.schedule.validate and not validating:

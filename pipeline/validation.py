@@ -97,7 +97,7 @@ def pooled_snippet_ate(chains: Iterable[ChainedTrajectory], num_frames: int) -> 
     return np.concatenate(errors) if errors else np.empty(0)
 
 
-def _resize_depth(depth: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def resize_depth(depth: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """(h, w) prediction resized to the GT's (H, W), as Eigen's protocol does."""
     if depth.shape == shape:
         return depth
@@ -142,7 +142,7 @@ def validate(
                 if batch["depth_gt"][i] is not None:
                     gt = batch["depth_gt"][i]
                     depth_gt.append(gt)
-                    depth_pred.append(_resize_depth(predicted_depth[i], gt.shape))
+                    depth_pred.append(resize_depth(predicted_depth[i], gt.shape))
                 if batch["poses"][i] is not None:
                     sessions.append(batch["session"][i])
                     indices.append(tuple(batch["frame_indices"][i]))
