@@ -118,6 +118,10 @@ def express_in_frame(poses: np.ndarray, index: int = 0) -> np.ndarray:
     return np.linalg.inv(poses[index]) @ poses
 
 
+# Squared size ratio below which an estimate counts as motionless (least_squares_scale).
+MOTIONLESS_RATIO = 1e-20
+
+
 def least_squares_scale(gt_xyz: np.ndarray, est_xyz: np.ndarray) -> np.ndarray:
     """Scale s minimising ``sum ||s p - g||^2``: ``s = sum g.p / sum p.p``.
 
@@ -125,11 +129,17 @@ def least_squares_scale(gt_xyz: np.ndarray, est_xyz: np.ndarray) -> np.ndarray:
         gt_xyz, est_xyz: (..., n, 3) positions.
 
     Returns:
-        (...) scales; 0 where the estimate is all zeros (any s is optimal there).
+        (...) scales; 0 where the estimate does not move (any s is optimal there).
+
+    "Does not move" is relative: an estimate whose positions are below ``1e-10`` of GT's
+    (squared ratio ``MOTIONLESS_RATIO``) is rounding residue (``inv(T) @ T`` leaves ~1e-16),
+    and dividing by it would blow that residue up into a fitted estimate: a zero-motion
+    baseline would get a free constant offset.
     """
     num = np.sum(gt_xyz * est_xyz, axis=(-1, -2))
     den = np.sum(est_xyz * est_xyz, axis=(-1, -2))
-    return np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    floor = MOTIONLESS_RATIO * np.sum(gt_xyz * gt_xyz, axis=(-1, -2))
+    return np.divide(num, den, out=np.zeros_like(num), where=(den > floor) & (den > 0))
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,6 +28,7 @@ from pipeline.metrics import (
     segment_errors,
     snippet_ate,
     snippet_ate_from_positions,
+    snippet_positions,
     trajectory_distances,
     umeyama_alignment,
 )
@@ -387,3 +388,14 @@ def test_unknown_modes_are_errors() -> None:
         align_trajectory(gt, gt, "umeyama")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="unknown snippet protocol 'geonet'"):
         snippet_ate(gt, gt, 5, protocol="geonet")  # type: ignore[arg-type]
+
+
+def test_zero_motion_scores_the_gt_path_length_not_a_fitted_offset(kitti_odometry: Path) -> None:
+    # A motionless estimate has no scale to fit: every snippet's error is |g| / n. Rounding
+    # residue of inv(T) @ T (~1e-16) must not be scaled up into a constant offset that
+    # fits GT (it made the zero-motion baseline look 20-40 % better than it is).
+    gt = read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:200]
+    zero = np.tile(np.eye(4), (len(gt), 1, 1))
+    positions = snippet_positions(gt, 5)  # (S, 5, 3) in each snippet's first frame
+    expected = np.sqrt(np.sum(positions**2, axis=(1, 2))) / 5
+    np.testing.assert_allclose(snippet_ate(gt, zero, 5).errors, expected, rtol=1e-12)
