@@ -9,9 +9,10 @@ Huffman tables, frame header) is skipped by its length field, so metadata that c
 frame to frame (timestamps, GPS in EXIF, maker notes) never shows up as "motion". Progressive
 JPEGs have several scans; their payloads add up. Bytes after EOI are ignored.
 
-Parsing reads the headers and searches the entropy-coded data for its end marker; it decodes
-no pixels. Bad input raises ``JpegError`` with a short machine-friendly ``reason`` (one of
-``REASONS``), never another exception.
+``inspect_jpeg`` reads the headers and searches the entropy-coded data for its end marker;
+``jpeg_payload_size`` gets the same number for single-scan files from the headers and the
+position of EOI alone. Neither decodes a pixel. Bad input raises ``JpegError`` with a short
+machine-friendly ``reason`` (one of ``REASONS``), never another exception.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ REASONS = (
 )
 
 # Marker codes (the byte after 0xFF), ITU-T T.81 table B.1.
-EOI, SOS, TEM = 0xD9, 0xDA, 0x01
+EOI, SOS, TEM, APP2 = 0xD9, 0xDA, 0x01, 0xE2
+MPF_ID = b"MPF\x00"  # APP2 identifier of a multi-picture file (more JPEGs after EOI)
 # Frame headers: SOF0-SOF15 minus DHT (C4), JPG (C8) and DAC (CC), which share the range.
 SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 PROGRESSIVE_SOF = frozenset({0xC2, 0xC6, 0xCA})
@@ -160,18 +162,21 @@ def _scan_end(data: bytes, start: int) -> int:
     return found.start()
 
 
-def _parse(data: bytes, *, scans: bool) -> tuple[int, int, int, bool, int, int]:
+def _parse(data: bytes, *, scans: bool) -> tuple[int, int, int, bool, int, int, int, int, bool]:
     """``JpegInfo`` fields, walking the markers from SOI; stop at the first SOS unless ``scans``.
 
-    A plain tuple: building the frozen dataclass costs a third of the header walk of a small
-    file, and ``jpeg_payload_size`` needs one number.
+    Returns ``JpegInfo``'s six fields, then where the first scan's entropy-coded data starts,
+    how many components that scan interleaves, and whether an APP2 ``MPF`` segment announces
+    more images after EOI (CIPA DC-007 multi-picture files). A plain tuple: building the frozen
+    dataclass costs a third of the header walk of a small file.
     """
     _check_start(data)
     size = len(data)
     pos = 2
     frame: tuple[int, int, int] | None = None
     progressive = False
-    num_scans = payload = 0
+    num_scans = payload = first_scan = first_scan_components = 0
+    multi_picture = False
     while True:
         # Inlined common case (a marker with no fill bytes, well inside the data): the header
         # walk is a quarter of the parse time of a small frame.
@@ -195,11 +200,15 @@ def _parse(data: bytes, *, scans: bool) -> tuple[int, int, int, bool, int, int]:
                 raise JpegError(REASON_BAD_SEGMENT, "a scan before the frame header")
             _check_scan_header(data, pos, end)
             num_scans += 1
+            if num_scans == 1:
+                first_scan, first_scan_components = end, data[pos + 2]
             if not scans:
                 break
             scan_end = _scan_end(data, end)
             payload += scan_end - end
             end = scan_end
+        elif code == APP2 and data[pos + 2 : pos + 6] == MPF_ID:
+            multi_picture = True
         elif code in SOF_MARKERS:
             if frame is not None:
                 raise JpegError(REASON_BAD_SEGMENT, "a second frame header")
@@ -208,25 +217,50 @@ def _parse(data: bytes, *, scans: bool) -> tuple[int, int, int, bool, int, int]:
         pos = end
     if frame is None or num_scans == 0:
         raise JpegError(REASON_NO_SCAN, "EOI without a frame header and a scan")
-    return (*frame, progressive, num_scans, payload)
+    first = (first_scan, first_scan_components, multi_picture)
+    return (*frame, progressive, num_scans, payload, *first)
 
 
 def inspect_jpeg(data: bytes) -> JpegInfo:
     """Parse a whole JPEG without decoding pixels: size, scans and payload bytes.
 
+    Every marker is walked, the entropy-coded data searched to its end: this is the
+    integrity check for JPEG bytes that enter from outside (a marker inside a scan, a file
+    cut short anywhere).
+
     Raises:
         JpegError: empty, not a JPEG, truncated, or structurally broken (see ``REASONS``).
     """
-    return JpegInfo(*_parse(data, scans=True))
+    return JpegInfo(*_parse(data, scans=True)[:6])
 
 
 def jpeg_payload_size(data: bytes) -> int:
     """Entropy-coded scan bytes of a JPEG (metadata segments excluded), without decoding.
 
+    Equal to ``inspect_jpeg(data).payload_bytes`` for every well-formed file (see below for
+    the one exception), in a fraction of its time: the headers are walked to the first
+    scan, and when that scan is the frame's only one it is not searched. A sequential
+    (non-progressive) frame codes each component
+    in exactly one scan (T.81 B.2.3), so a first scan that interleaves all of them is the
+    only scan, and in a file that ends in EOI its data runs to the EOI (entropy-coded data
+    cannot contain ``FF D9``: every 0xFF in it is stuffed or a restart marker). Camera and
+    libjpeg baseline files are all of this kind. Progressive or non-interleaved files, fill
+    bytes before EOI, multi-picture files (APP2 ``MPF``) and files that do not end in EOI take
+    the full walk. Two things only the full walk sees: vendor bytes after EOI that end in
+    ``FF D9`` themselves and are announced nowhere (counted here), and damage *inside* the
+    scan data of a single-scan file (``inspect_jpeg`` sees a stray marker there; only a
+    decoder sees flipped bits); adapters check external bytes with ``inspect_jpeg`` once.
+
     Raises:
-        JpegError: as ``inspect_jpeg``; a file is checked all the way to EOI.
+        JpegError: empty, not a JPEG, truncated (no EOI at the end), or broken headers.
     """
-    return _parse(data, scans=True)[-1]
+    _, _, components, progressive, _, _, start, scan_components, more = _parse(data, scans=False)
+    single_scan = not progressive and scan_components == components and not more
+    # EOI right at the end, not after 0xFF fill bytes (which are not payload).
+    ends_in_eoi = len(data) - 3 >= start and data[-2:] == b"\xff\xd9" and data[-3] != 0xFF
+    if single_scan and ends_in_eoi:
+        return len(data) - 2 - start
+    return _parse(data, scans=True)[5]
 
 
 def jpeg_dimensions(data: bytes) -> tuple[int, int]:

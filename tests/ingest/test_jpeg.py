@@ -127,7 +127,37 @@ def test_fill_bytes_before_a_marker_and_data_after_eoi_are_not_payload() -> None
     padded = data[:-2] + b"\xff\xff\xff" + data[-2:]  # T.81 B.1.1.2: 0xFF fill before EOI
     trailer = data + b"\xff\xd8 trailing vendor data \xff\xd9"
     assert jpeg_payload_size(padded) == jpeg_payload_size(data)
-    assert jpeg_payload_size(trailer) == jpeg_payload_size(data)
+    assert inspect_jpeg(trailer).payload_bytes == jpeg_payload_size(data)
+    assert jpeg_payload_size(data + b"vendor bytes") == jpeg_payload_size(data)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        [cv2.IMWRITE_JPEG_QUALITY, 92],
+        [cv2.IMWRITE_JPEG_PROGRESSIVE, 1],
+        [cv2.IMWRITE_JPEG_RST_INTERVAL, 2],
+        [cv2.IMWRITE_JPEG_OPTIMIZE, 1],
+        [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444],
+    ],
+)
+def test_the_fast_payload_equals_the_full_walk(params: list[int]) -> None:
+    data = _cv2_jpeg(params)
+    exif = _with_app1(data, _exif_content())
+    ok, grey = cv2.imencode(".jpg", _image()[..., 0], params)
+    assert ok
+    for variant in (data, exif, grey.tobytes()):
+        assert jpeg_payload_size(variant) == inspect_jpeg(variant).payload_bytes
+        assert jpeg_payload_size(variant) == _reference_payload(variant) > 0
+
+
+def test_a_multi_picture_file_is_measured_up_to_its_first_eoi() -> None:
+    # CIPA DC-007: APP2 "MPF" announces further JPEGs appended after the first EOI; they
+    # end in FF D9 too, so the shortcut must not take the file's last EOI for the scan end.
+    data = encode_jpeg(_image(), 90)
+    mpf = b"\xff\xe2" + (8).to_bytes(2, "big") + b"MPF\x00II"
+    announced = data[:2] + mpf + data[2:] + encode_jpeg(_image(width=16, height=16), 80)
+    assert jpeg_payload_size(announced) == jpeg_payload_size(data)
 
 
 def test_dimensions_are_width_then_height_and_need_no_scan() -> None:
@@ -171,7 +201,8 @@ def test_garbage_markers_give_a_named_reason() -> None:
     assert _reason(b"\xff\xd8\xff\xfe\x00\x01" + after_soi) == "bad_segment"  # length 1
     sos = good.index(b"\xff\xda")
     middle = sos + 100  # inside the scan data: a reserved code ends the scan, then fails
-    assert _reason(good[:middle] + b"\xff\x05" + good[middle:]) == "bad_marker"
+    with pytest.raises(JpegError, match="bad_marker"):  # the full walk searches the scan
+        inspect_jpeg(good[:middle] + b"\xff\x05" + good[middle:])
     sof = good.index(b"\xff\xc0")
     assert sof < sos
     no_frame = good[:sof] + good[sos:]  # the scan comes before any frame header
