@@ -58,7 +58,7 @@ def session_to_record(result: SessionResult) -> dict[str, Any]:
                 "name": s.name,
                 "num_samples": s.num_samples,
                 "num_bytes": s.num_bytes,
-                "sha256": s.sha256,
+                "digest": s.digest,
             }
             for s in result.shards
         ],

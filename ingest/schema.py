@@ -28,6 +28,7 @@ session name replaced by ``-`` (webdataset splits member names at the first dot)
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import re
@@ -98,10 +99,21 @@ class ShardSample:
         return sample_key(self.session, self.frame_indices[1])
 
 
-def _npy_bytes(array: np.ndarray) -> bytes:
+@functools.cache
+def _npy_header(shape: tuple[int, ...], dtype: str) -> bytes:
+    """What ``np.save`` writes before the data of a C-ordered array (NPY format 1.0)."""
     buffer = io.BytesIO()
-    np.save(buffer, array, allow_pickle=False)
+    np.lib.format.write_array_header_1_0(
+        buffer, {"descr": dtype, "fortran_order": False, "shape": shape}
+    )
     return buffer.getvalue()
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    """``np.save`` output of a float64 array (its header cached per shape: np.save itself
+    costs ~50 us, a quarter of a pass-through sample)."""
+    array = np.ascontiguousarray(array, dtype="<f8")
+    return _npy_header(array.shape, "<f8") + array.tobytes()
 
 
 def encode_depth_png(depth_m: np.ndarray) -> bytes:

@@ -6,6 +6,13 @@ shard is written under a temporary name and renamed only when complete: a killed
 at most a ``.tmp`` file, never a partial shard. Tar headers carry no wall-clock time, so the
 same samples always give the same bytes (and the same digest).
 
+The tar stream is the one ``webdataset.TarWriter`` writes (members sorted by name, mode 0444,
+fixed owner, tarfile's end-of-archive padding), byte for byte, but the common member header is
+packed here rather than by ``tarfile`` (its PAX header logic costs ~35 us a member, more than
+copying a 20 KiB JPEG), and every frame is hashed once although three samples store it: the
+shard's ``digest`` is the sha256 of its member list (name, size, sha256 of the bytes), not of
+the file, and identifies exactly the same content.
+
 Output goes through ``pyarrow.fs``, so the root may be a local path or a URI
 (``file://``, ``s3://``, ``gs://``).
 """
@@ -14,11 +21,12 @@ from __future__ import annotations
 
 import hashlib
 import re
+import tarfile
+from collections import OrderedDict
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import pyarrow.fs as pafs
-import webdataset as wds
 
 from ingest.schema import ShardSample, encode_sample
 
@@ -28,6 +36,20 @@ TMP_SUFFIX = ".tmp"
 # Fixed tar header fields: no timestamps or user names of the machine that wrote the shard.
 TAR_MTIME = 0
 TAR_USER = "twostream"
+TAR_MODE = 0o444  # webdataset.TarWriter's
+_USTAR_NAME_BYTES = 100
+_USTAR_MAX_SIZE = 8**11 - 1  # 11 octal digits
+# Fixed parts of a regular-file ustar header around name, size and checksum (tarfile's
+# itn(): zero-padded octal and a NUL).
+_MODE_UID_GID = b"%07o\0" % TAR_MODE + b"0000000\0" * 2
+_AFTER_CHECKSUM = (
+    b"0"  # REGTYPE
+    + bytes(100)  # linkname
+    + tarfile.POSIX_MAGIC
+    + TAR_USER.encode().ljust(32, b"\0") * 2  # uname, gname
+    + bytes(8 + 8 + 155 + 12)  # devmajor, devminor (empty but for devices), prefix, padding
+)
+_DIGEST_CACHE = 8  # recent member bytes whose sha256 is kept (a frame is in 3 samples)
 
 _NAME_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
 
@@ -56,25 +78,71 @@ class ShardInfo:
     name: str  # relative to the output root
     num_samples: int
     num_bytes: int
-    sha256: str
+    digest: str  # sha256 of the member list (name, size, sha256 of the bytes), see above
     keys: tuple[str, ...]
 
 
-class _HashingStream:
-    """File-like wrapper that hashes and counts everything written through it."""
+def tar_member_header(name: str, size: int) -> bytes:
+    """The 512-byte header ``tarfile`` (PAX format) writes for a regular file ``name`` of
+    ``size`` bytes with the shard writer's mode, owner and mtime.
 
-    def __init__(self, stream: pafs.NativeFile) -> None:
-        self.stream = stream
-        self.digest = hashlib.sha256()
-        self.num_bytes = 0
+    Packed directly for ASCII names of at most 100 bytes (ustar needs no extension then);
+    other names go through ``tarfile`` itself.
+    """
+    encoded = name.encode("ascii") if name.isascii() else b""
+    if not encoded or len(encoded) > _USTAR_NAME_BYTES or size > _USTAR_MAX_SIZE:
+        info = tarfile.TarInfo(name)
+        info.size, info.mtime, info.mode = size, TAR_MTIME, TAR_MODE
+        info.uname = info.gname = TAR_USER
+        return info.tobuf(tarfile.PAX_FORMAT, "utf-8", "surrogateescape")
+    before = encoded.ljust(_USTAR_NAME_BYTES, b"\0") + _MODE_UID_GID
+    before += b"%011o\0" % size + b"%011o\0" % TAR_MTIME
+    checksum = sum(before) + sum(_AFTER_CHECKSUM) + 8 * ord(" ")  # field counted as spaces
+    return before + b"%06o\0 " % checksum + _AFTER_CHECKSUM
 
-    def write(self, data: bytes) -> int:
-        self.digest.update(data)
-        self.num_bytes += len(data)
-        return self.stream.write(data)
 
-    def flush(self) -> None:
-        self.stream.flush()
+class _MemberDigests:
+    """sha256 of member bytes, remembered for the last few objects (each frame's JPEG is the
+    same bytes object in up to three consecutive samples)."""
+
+    def __init__(self) -> None:
+        self._recent: OrderedDict[int, tuple[bytes, bytes]] = OrderedDict()
+
+    def __call__(self, data: bytes) -> bytes:
+        hit = self._recent.get(id(data))
+        if hit is not None and hit[0] is data:  # the object itself is kept: ids stay unique
+            return hit[1]
+        digest = hashlib.sha256(data).digest()
+        self._recent[id(data)] = (data, digest)
+        if len(self._recent) > _DIGEST_CACHE:
+            self._recent.popitem(last=False)
+        return digest
+
+
+def _write_tar(
+    stream: pafs.NativeFile, chunk: list[dict], digests: _MemberDigests
+) -> tuple[int, str]:
+    """Write one shard's samples as a tar stream; returns (bytes written, content digest)."""
+    listing = hashlib.sha256()
+    offset = 0
+    for encoded in chunk:
+        key = encoded["__key__"]
+        for member in sorted(k for k in encoded if k != "__key__"):
+            data = encoded[member]
+            name = f"{key}.{member}"
+            header = tar_member_header(name, len(data))  # several blocks for a PAX name
+            stream.write(header)
+            stream.write(data)
+            padding = -len(data) % tarfile.BLOCKSIZE
+            if padding:
+                stream.write(bytes(padding))
+            offset += len(header) + len(data) + padding
+            listing.update(b"%s %d %s\n" % (name.encode(), len(data), digests(data).hex().encode()))
+    # tarfile.close(): two zero blocks, then zeros up to a whole record (tar -b20).
+    end = 2 * tarfile.BLOCKSIZE
+    end += -(offset + end) % tarfile.RECORDSIZE
+    stream.write(bytes(end))
+    return offset + end, listing.hexdigest()
 
 
 def _chunks(
@@ -114,22 +182,19 @@ def write_session_shards(
     fs, base = resolve_root(root)
     fs.create_dir(f"{base}/{split}", recursive=True)
     infos = []
+    digests = _MemberDigests()
     for part, chunk in enumerate(_chunks(samples, max_samples, max_bytes)):
         name = shard_name(split, session, part)
         final, tmp = f"{base}/{name}", f"{base}/{name}{TMP_SUFFIX}"
         with fs.open_output_stream(tmp) as stream:
-            hashing = _HashingStream(stream)
-            writer = wds.TarWriter(hashing, mtime=TAR_MTIME, user=TAR_USER, group=TAR_USER)
-            for encoded in chunk:
-                writer.write(encoded)
-            writer.close()
+            num_bytes, digest = _write_tar(stream, chunk, digests)
         fs.move(tmp, final)
         infos.append(
             ShardInfo(
                 name=name,
                 num_samples=len(chunk),
-                num_bytes=hashing.num_bytes,
-                sha256=hashing.digest.hexdigest(),
+                num_bytes=num_bytes,
+                digest=digest,
                 keys=tuple(e["__key__"] for e in chunk),
             )
         )

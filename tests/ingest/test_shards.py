@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -97,7 +98,7 @@ def test_same_samples_give_the_same_bytes(tmp_path: Path) -> None:
     samples = make_samples("s", 3, with_gt=False)
     a = write_session_shards(samples, root=str(tmp_path / "a"), split="val", session="s")
     b = write_session_shards(samples, root=f"file://{tmp_path / 'b'}", split="val", session="s")
-    assert a[0].sha256 == b[0].sha256
+    assert a[0].digest == b[0].digest
     assert (tmp_path / "a" / a[0].name).read_bytes() == (tmp_path / "b" / b[0].name).read_bytes()
     assert a[0].num_bytes == (tmp_path / "a" / a[0].name).stat().st_size
 
@@ -154,3 +155,26 @@ def test_manifest_schema_fields() -> None:
     )
     assert table.num_rows == 1
     assert table.schema.metadata[b"schema_version"] == str(SCHEMA_VERSION).encode()
+
+
+def test_shards_are_byte_for_byte_what_webdataset_tarwriter_writes(tmp_path: Path) -> None:
+    samples = make_samples("drive.a", 4, with_gt=True)
+    long_session = "x" * 95  # member names past ustar's 100 bytes take tarfile's own path
+    samples += make_samples(long_session, 1, with_gt=False)
+    written = write_session_shards(samples, root=str(tmp_path), split="train", session="s")
+    reference = tmp_path / "reference.tar"
+    with reference.open("wb") as stream:
+        writer = wds.TarWriter(stream, mtime=0, user="twostream", group="twostream")
+        for sample in samples:
+            writer.write(encode_sample(sample))
+        writer.close()
+    assert (tmp_path / written[0].name).read_bytes() == reference.read_bytes()
+
+
+def test_npy_members_are_what_np_save_writes() -> None:
+    sample = make_samples("s", 1, with_gt=True)[0]
+    encoded = encode_sample(sample)
+    for member, array in (("intrinsics.npy", sample.K), ("poses.npy", sample.poses)):
+        buffer = io.BytesIO()
+        np.save(buffer, np.asarray(array, np.float64), allow_pickle=False)
+        assert encoded[member] == buffer.getvalue()
