@@ -240,8 +240,8 @@ def jpeg_payload_size(data: bytes) -> int:
     Equal to ``inspect_jpeg(data).payload_bytes`` for every well-formed file (see below for
     the one exception), in a fraction of its time: the headers are walked to the first
     scan, and when that scan is the frame's only one it is not searched. A sequential
-    (non-progressive) frame codes each component
-    in exactly one scan (T.81 B.2.3), so a first scan that interleaves all of them is the
+    (non-progressive) frame codes each component in
+    exactly one scan (T.81 B.2.3), so a first scan that interleaves all of them is the
     only scan, and in a file that ends in EOI its data runs to the EOI (entropy-coded data
     cannot contain ``FF D9``: every 0xFF in it is stuffed or a restart marker). Camera and
     libjpeg baseline files are all of this kind. Progressive or non-interleaved files, fill

@@ -40,11 +40,28 @@ class SessionRef:
         source: the source type (``"sessions"``, ``"kitti-odometry"``, ...).
         name: session name, unique within the input root.
         location: what the adapter needs to read it (a folder or a file path).
+        chunk, start, stop: which part of the session (see ``unit``).
     """
 
     source: str
     name: str
     location: str
+    # A chunk of a long session (``ingest.sources.chunk_session``): frames start..stop-1 of
+    # it, ingested as a unit of their own. None / 0 / None: the whole session.
+    chunk: int | None = None
+    start: int = 0
+    stop: int | None = None
+
+    @property
+    def unit(self) -> str:
+        """Name of what one task ingests (``unit_name``)."""
+        return unit_name(self.name, self.chunk)
+
+
+def unit_name(session: str, chunk: int | None) -> str:
+    """What one task ingests: the session, or ``<session>.c<chunk>`` (4 digits) for a chunk;
+    it names the unit's shards and resume record."""
+    return session if chunk is None else f"{session}.c{chunk:04d}"
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
-"""Ingest a whole source in this process, session after session (no Ray).
+"""Ingest a whole source in this process, unit after unit (no Ray).
 
-For small data, tests and benchmarks; ``jobs/ingest.py`` runs the same per-session work as
-Ray tasks. Completed sessions are skipped exactly as in the job.
+For small data, tests and benchmarks; ``jobs/ingest.py`` runs the same per-unit work (a
+session, or a chunk of a long one) as Ray tasks. Completed units are skipped exactly as in
+the job.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from ingest.manifest import (
     write_manifest_and_summary,
 )
 from ingest.session import IngestOptions, ingest_session
-from ingest.sources import list_sessions, read_session
+from ingest.sources import list_sessions, plan_units, read_session
 
 
 def ingest_sequential(
@@ -24,11 +25,13 @@ def ingest_sequential(
 ) -> dict[str, Any]:
     """Ingest every session of ``input_root`` into ``out``; returns the summary."""
     records = []
-    for ref in list_sessions(source, input_root):
-        record = load_session_record(out, ref.name)
+    for unit in plan_units(list_sessions(source, input_root), options.chunk_frames):
+        record = load_session_record(out, unit.unit)
         if record is None:
-            frames = list(read_session(ref, jpeg_quality=options.jpeg_quality))
-            result = ingest_session(frames, source=source, root=out, options=options)
+            frames = list(read_session(unit, jpeg_quality=options.jpeg_quality))
+            result = ingest_session(
+                frames, source=source, root=out, options=options, chunk=unit.chunk
+            )
             save_session_record(out, result)
             record = session_to_record(result)
         records.append(record)

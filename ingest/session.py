@@ -33,6 +33,7 @@ from ingest.records import (
     REASON_MIXED_RESOLUTION,
     REASON_TOO_FEW_FRAMES,
     FrameRecord,
+    unit_name,
 )
 from ingest.schema import FATE_KEPT, FATE_REDUNDANT, FATE_REJECTED, ShardSample, sample_key
 from ingest.shards import (
@@ -63,6 +64,9 @@ class IngestOptions:
     max_bytes_per_shard: int = DEFAULT_MAX_BYTES_PER_SHARD
     val_fraction: float = 0.1  # share of sessions (not frames) in the validation split
     val_sessions: tuple[str, ...] = ()  # sessions always in the validation split (held out)
+    # Sessions longer than this are ingested in chunks (ingest.sources.chunk_session); 0: never.
+    # 1000 frames = 100 s at 10 Hz, ~400 MB of full-resolution fleet JPEGs in one task.
+    chunk_frames: int = 1000
 
 
 @dataclass(frozen=True)
@@ -73,6 +77,11 @@ class SessionResult:
     split: str
     rows: list[dict[str, Any]]  # manifest rows, one per input frame, in frame order
     shards: list[ShardInfo]
+    chunk: int | None = None  # which chunk of the session, None for a whole session
+
+    @property
+    def unit(self) -> str:
+        return unit_name(self.session, self.chunk)
 
     def count(self, fate: str) -> int:
         return sum(row["fate"] == fate for row in self.rows)
@@ -161,8 +170,9 @@ def check_frames(
             checked[i] = _reject(
                 checked[i],
                 REASON_TOO_FEW_FRAMES,
-                f"session {checked[i].session} has {len(usable)} usable "
-                f"frames, a snippet needs {MIN_FRAMES_PER_SESSION}",
+                f"session {checked[i].session} has {len(usable)} usable frames in "
+                f"frames {checked[0].index}-{checked[-1].index}, a snippet needs "
+                f"{MIN_FRAMES_PER_SESSION}",
             )
             sizes[i] = -1
             thumbnails.pop(i, None)
@@ -186,9 +196,15 @@ def _stored_frame(
 
 
 def ingest_session(
-    frames: Sequence[FrameRecord], *, source: str, root: str, options: IngestOptions
+    frames: Sequence[FrameRecord],
+    *,
+    source: str,
+    root: str,
+    options: IngestOptions,
+    chunk: int | None = None,
 ) -> SessionResult:
-    """Check, dedup, snippet and shard one session's frames (time order, one session)."""
+    """Check, dedup, snippet and shard one session's frames (time order, one session), or
+    those of one ``chunk`` of it (see ``ingest.sources``: a chunk is ingested as a session)."""
     if not frames:
         raise ValueError("a session needs at least one frame record")
     session = frames[0].session
@@ -237,7 +253,7 @@ def ingest_session(
         samples(),
         root=root,
         split=split,
-        session=session,
+        session=unit_name(session, chunk),
         max_samples=options.max_samples_per_shard,
         max_bytes=options.max_bytes_per_shard,
     )
@@ -267,4 +283,4 @@ def ingest_session(
                 "key": key,
             }
         )
-    return SessionResult(session=session, split=split, rows=rows, shards=shards)
+    return SessionResult(session=session, split=split, rows=rows, shards=shards, chunk=chunk)

@@ -3,10 +3,11 @@
     python jobs/ingest.py --source sessions --input DIR --out DIR [--dedup thumbnail] ...
     ray job submit --working-dir . -- python jobs/ingest.py --source ... --out /abs/path
 
-One Ray task per session (retried on worker failure). A session whose record exists in
-``OUT/_sessions/`` is complete and skipped, so rerunning a killed or finished job resumes and
-ends with the same shards and manifest. Without ``RAY_ADDRESS`` an embedded local Ray starts.
-``--strict`` exits non-zero when any frame was rejected.
+One Ray task per session, or per chunk of ``--chunk-frames`` frames of a longer one (retried on
+worker failure). A unit whose record exists in ``OUT/_sessions/`` is complete and skipped, so
+rerunning a killed or finished job resumes and ends with the same shards and manifest.
+Without ``RAY_ADDRESS`` an embedded local Ray starts. ``--strict`` exits non-zero when any
+frame was rejected.
 
 The finished ingest is logged as an mlflow run (params, counts and keep ratios, the dataset
 digest, summary and manifest as artifacts) in experiment ``--experiment`` of ``--mlflow-uri``
@@ -46,7 +47,7 @@ from ingest.manifest import (
 )
 from ingest.records import SessionRef
 from ingest.session import IngestOptions, ingest_session
-from ingest.sources import SOURCES, list_sessions, read_session
+from ingest.sources import MIN_CHUNK_FRAMES, SOURCES, list_sessions, plan_units, read_session
 
 DEFAULTS = IngestOptions()
 DEDUP_RULES = ("payload", "thumbnail")
@@ -55,9 +56,9 @@ TASK_RETRIES = 3
 
 
 def _ingest_one(ref: SessionRef, out: str, options: IngestOptions) -> dict[str, Any]:
-    """Ray task body: read, ingest and record one session; returns its record."""
+    """Ray task body: read, ingest and record one unit (a session or a chunk of one)."""
     frames = list(read_session(ref, jpeg_quality=options.jpeg_quality))
-    result = ingest_session(frames, source=ref.source, root=out, options=options)
+    result = ingest_session(frames, source=ref.source, root=out, options=options, chunk=ref.chunk)
     save_session_record(out, result)
     return session_to_record(result)
 
@@ -126,6 +127,13 @@ def main(argv: list[str] | None = None) -> int:
         default="",
         help="comma-separated session names always put in the val split (held-out drives)",
     )
+    p.add_argument(
+        "--chunk-frames",
+        type=int,
+        default=DEFAULTS.chunk_frames,
+        help="ingest sessions longer than this in chunks of about this many frames (one task "
+        "each; dedup restarts and no snippet spans a chunk boundary); 0: never",
+    )
     p.add_argument("--workers", type=int, default=os.cpu_count(), help="local Ray CPUs")
     p.add_argument("--strict", action="store_true", help="exit non-zero on any rejection")
     p.add_argument(
@@ -136,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-mlflow", action="store_true", help="log no mlflow run")
     p.add_argument("--experiment", default="ingest", help="mlflow experiment of the run")
     args = p.parse_args(argv)
+    if 0 < args.chunk_frames < MIN_CHUNK_FRAMES:
+        p.error(f"--chunk-frames must be 0 or at least {MIN_CHUNK_FRAMES}")
     tracking_uri = None
     if not args.no_mlflow:
         # Imported here, not at the top: Ray workers import this module to unpickle
@@ -164,13 +174,17 @@ def main(argv: list[str] | None = None) -> int:
         max_bytes_per_shard=args.shard_bytes,
         val_fraction=args.val_fraction,
         val_sessions=tuple(name for name in args.val_sessions.split(",") if name),
+        chunk_frames=args.chunk_frames,
     )
     refs = list_sessions(args.source, source_root)
-    records = {ref.name: load_session_record(out, ref.name) for ref in refs}
-    todo = [ref for ref in refs if records[ref.name] is None]
+    units = plan_units(refs, options.chunk_frames)
+    records = {unit.unit: load_session_record(out, unit.unit) for unit in units}
+    todo = [unit for unit in units if records[unit.unit] is None]
+    chunked = f" in {len(units)} units (chunks of <= {options.chunk_frames} frames)"
     print(
-        f"ingest: {len(refs)} sessions in {source_root}, {len(refs) - len(todo)} already "
-        f"complete in {out}",
+        f"ingest: {len(refs)} sessions in {source_root}"
+        f"{chunked if len(units) > len(refs) else ''}, {len(units) - len(todo)} "
+        f"already complete in {out}",
         file=sys.stderr,
     )
 
@@ -185,13 +199,13 @@ def main(argv: list[str] | None = None) -> int:
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             ref = pending.pop(done[0])
-            records[ref.name] = ray.get(done[0])
-            frames += len(records[ref.name]["rows"])
+            records[ref.unit] = ray.get(done[0])
+            frames += len(records[ref.unit]["rows"])
             elapsed = time.perf_counter() - start
             finished = len(todo) - len(pending)
             eta = elapsed / finished * len(pending)
             print(
-                f"  [{finished}/{len(todo)}] {ref.name}: {frames / elapsed:.0f} frames/s, "
+                f"  [{finished}/{len(todo)}] {ref.unit}: {frames / elapsed:.0f} frames/s, "
                 f"ETA {eta:.0f} s",
                 file=sys.stderr,
             )

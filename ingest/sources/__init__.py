@@ -6,9 +6,17 @@ The ingest job calls::
     for ref in refs:                                                # one task per session
         frames = list(read_session(ref, jpeg_quality=95))           # FrameRecords, time order
 
-``SOURCES`` maps the CLI names to one module per source, each with the same two functions
-(``list_sessions(root)``, ``read_session(ref, *, jpeg_quality)``); its docstring gives the
-layout, timestamp unit, intrinsics fields and ground truth it reads. Listing reads folder
+``SOURCES`` maps the CLI names to one module per source, each with the same three functions
+(``list_sessions(root)``, ``read_session(ref, *, jpeg_quality)``, ``count_frames(ref)``); its
+docstring gives the layout, timestamp unit, intrinsics fields and ground truth it reads.
+
+Long sessions are cut into chunks (``chunk_session``): consecutive frame ranges of about
+``chunk_frames`` frames, each read and ingested as a unit of its own (its own task, record and
+shards), so no task holds more than a chunk in memory and a long drive spreads over workers.
+A chunk is treated like a session: dedup starts afresh at its first frame, no snippet spans
+two chunks (the two frames at a boundary stay in the shards as contexts only), and the
+session-level checks apply per chunk. Chunks are balanced (sizes differ by at most one
+frame), so none is shorter than half of ``chunk_frames``. Listing reads folder
 names only (no pixels, no per-frame files beyond a directory listing), so a job can fan out
 before any heavy work; ``SessionRef`` holds plain strings, so it pickles into a task.
 
@@ -21,7 +29,9 @@ is not of the named source, an unknown source, or a corrupt ground-truth file ra
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import dataclasses
+import math
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Protocol
 
@@ -30,6 +40,7 @@ from ingest.sources import cityscapes, kitti_odometry, kitti_raw, sessions, vide
 from ingest.sources.common import SourceError
 
 MIN_JPEG_QUALITY, MAX_JPEG_QUALITY = 1, 100
+MIN_CHUNK_FRAMES = 6  # balanced chunks then hold >= 3 frames, one snippet
 
 
 class SourceAdapter(Protocol):
@@ -41,6 +52,8 @@ class SourceAdapter(Protocol):
     def list_sessions(self, root: str | Path) -> list[SessionRef]: ...
 
     def read_session(self, ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]: ...
+
+    def count_frames(self, ref: SessionRef) -> int | None: ...  # None: not cheaply known
 
 
 SOURCES: dict[str, SourceAdapter] = {
@@ -83,4 +96,41 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
     return adapter(ref.source).read_session(ref, jpeg_quality=jpeg_quality)
 
 
-__all__ = ["SOURCES", "SourceAdapter", "SourceError", "adapter", "list_sessions", "read_session"]
+def chunk_session(ref: SessionRef, chunk_frames: int) -> list[SessionRef]:
+    """``ref`` as balanced chunks of at most ``chunk_frames`` frames (``[ref]`` when it is no
+    longer, when ``chunk_frames`` is 0, or when its adapter cannot count frames cheaply).
+
+    Raises:
+        ValueError: ``chunk_frames`` between 1 and ``MIN_CHUNK_FRAMES - 1``.
+    """
+    if chunk_frames == 0:
+        return [ref]
+    if chunk_frames < MIN_CHUNK_FRAMES:
+        raise ValueError(
+            f"chunk_frames must be 0 (off) or >= {MIN_CHUNK_FRAMES}, got {chunk_frames}"
+        )
+    count = adapter(ref.source).count_frames(ref)
+    if count is None or count <= chunk_frames:
+        return [ref]
+    parts = math.ceil(count / chunk_frames)
+    bounds = [i * count // parts for i in range(parts + 1)]  # (parts + 1,) balanced edges
+    return [
+        dataclasses.replace(ref, chunk=i, start=bounds[i], stop=bounds[i + 1]) for i in range(parts)
+    ]
+
+
+def plan_units(refs: Sequence[SessionRef], chunk_frames: int) -> list[SessionRef]:
+    """Every session of ``refs`` whole or as its chunks, in session then chunk order."""
+    return [unit for ref in refs for unit in chunk_session(ref, chunk_frames)]
+
+
+__all__ = [
+    "SOURCES",
+    "SourceAdapter",
+    "SourceError",
+    "adapter",
+    "chunk_session",
+    "list_sessions",
+    "plan_units",
+    "read_session",
+]

@@ -40,6 +40,7 @@ from ingest.sources.common import (
     Rejection,
     SourceError,
     by_number,
+    chunk_of,
     no_sessions_error,
     read_png_frames,
     read_pose_file,
@@ -174,6 +175,17 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
     poses = read_pose_file(root / POSES_DIR / relative / f"{sequence}{POSES_SUFFIX}")
     planned = [
         PlannedFrame(path=path, timestamp_s=number / FRAME_RATE_HZ, pose=by_number(poses, number))
-        for number, path in snippet
+        for number, path in chunk_of(snippet, ref)
     ]
-    return read_png_frames(planned, session=ref.name, intrinsics=camera, jpeg_quality=jpeg_quality)
+    return read_png_frames(
+        planned,
+        session=ref.name,
+        intrinsics=camera,
+        jpeg_quality=jpeg_quality,
+        first_index=ref.start,
+    )
+
+
+def count_frames(ref: SessionRef) -> int:
+    """Frames of the snippet (its image files), without reading them."""
+    return len(snippet_of(Path(ref.location))[1])

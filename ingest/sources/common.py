@@ -31,6 +31,7 @@ from ingest.records import (
     REASON_TRUNCATED,
     REASON_UNREADABLE,
     FrameRecord,
+    SessionRef,
 )
 from ingest.schema import decode_depth_png
 
@@ -384,13 +385,15 @@ def read_png_frames(
     session: str,
     intrinsics: Intrinsics | Rejection,
     jpeg_quality: int,
+    first_index: int = 0,
 ) -> Iterator[FrameRecord]:
-    """Records of a PNG session's frames in the given (time) order, index from 0.
+    """Records of a PNG session's frames in the given (time) order, index from
+    ``first_index`` (a chunk's position in its session).
 
     ``intrinsics`` is the session's K, validated once, or the rejection that applies to every
     frame (which are then not decoded at all).
     """
-    for index, frame in enumerate(frames):
+    for index, frame in enumerate(frames, start=first_index):
         if isinstance(intrinsics, Rejection):
             yield rejected_record(
                 source_path=str(frame.path),
@@ -407,3 +410,8 @@ def read_png_frames(
                 intrinsics=intrinsics,
                 jpeg_quality=jpeg_quality,
             )
+
+
+def chunk_of(planned: Sequence[Item], ref: SessionRef) -> Sequence[Item]:
+    """The part of a session's planned frames that ``ref`` (maybe a chunk) covers."""
+    return planned[ref.start : ref.stop]

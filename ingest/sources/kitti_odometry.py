@@ -33,6 +33,7 @@ from ingest.sources.common import (
     PlannedFrame,
     Rejection,
     by_number,
+    chunk_of,
     finite_or_none,
     frame_number,
     has_frame_file,
@@ -132,7 +133,7 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
     times = read_times(folder / TIMES_FILE)
     poses = read_pose_file(folder.parent.parent / POSES_DIR / f"{folder.name}.txt")
     planned = []
-    for path in numbered_files(folder / IMAGE_DIR, PNG_SUFFIXES):
+    for path in chunk_of(numbered_files(folder / IMAGE_DIR, PNG_SUFFIXES), ref):
         number = frame_number(path)
         pose_cam0 = by_number(poses, number)
         planned.append(
@@ -143,4 +144,15 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
                 depth_path=folder / DEPTH_DIR / path.name,
             )
         )
-    return read_png_frames(planned, session=ref.name, intrinsics=camera, jpeg_quality=jpeg_quality)
+    return read_png_frames(
+        planned,
+        session=ref.name,
+        intrinsics=camera,
+        jpeg_quality=jpeg_quality,
+        first_index=ref.start,
+    )
+
+
+def count_frames(ref: SessionRef) -> int:
+    """Frames of the sequence (its image files), without reading them."""
+    return len(numbered_files(Path(ref.location) / IMAGE_DIR, PNG_SUFFIXES))

@@ -34,6 +34,7 @@ from ingest.sources.common import (
     PlannedFrame,
     Rejection,
     by_number,
+    chunk_of,
     frame_number,
     has_frame_file,
     no_sessions_error,
@@ -139,6 +140,17 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
             pose=by_number(poses, frame_number(path)),
             depth_path=drive / DEPTH_DIR / path.name,
         )
-        for path in numbered_files(drive / IMAGE_DIR, PNG_SUFFIXES)
+        for path in chunk_of(numbered_files(drive / IMAGE_DIR, PNG_SUFFIXES), ref)
     ]
-    return read_png_frames(planned, session=ref.name, intrinsics=camera, jpeg_quality=jpeg_quality)
+    return read_png_frames(
+        planned,
+        session=ref.name,
+        intrinsics=camera,
+        jpeg_quality=jpeg_quality,
+        first_index=ref.start,
+    )
+
+
+def count_frames(ref: SessionRef) -> int:
+    """Frames of the drive (its image files), without reading them."""
+    return len(numbered_files(Path(ref.location) / IMAGE_DIR, PNG_SUFFIXES))

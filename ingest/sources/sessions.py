@@ -45,6 +45,7 @@ from ingest.sources.common import (
     K_from_values,
     Rejection,
     SourceError,
+    chunk_of,
     frame_number,
     has_frame_file,
     no_sessions_error,
@@ -255,8 +256,8 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
         camera: Intrinsics | Rejection = read_intrinsics_json(folder / INTRINSICS_FILE)
     except Rejection as rejection:
         camera = rejection
-    planned = _planned_frames(folder)
-    for index, (ns, path, truth) in enumerate(planned):
+    planned = chunk_of(_planned_frames(folder), ref)
+    for index, (ns, path, truth) in enumerate(planned, start=ref.start):
         timestamp_s = seconds_from_ns(ns) if ns is not None else None
         if isinstance(camera, Rejection):
             yield rejected_record(
@@ -275,3 +276,8 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
                 truth=truth,
                 intrinsics=camera,
             )
+
+
+def count_frames(ref: SessionRef) -> int:
+    """Frames of the session (its JPEG files), without reading them."""
+    return len(numbered_files(Path(ref.location) / IMAGES_DIR, JPEG_SUFFIXES))

@@ -138,6 +138,8 @@ def _unreadable(path: Path, session: str, problem: str) -> FrameRecord:
 
 def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]:
     """The video's frames in stream order (see the module docstring for the rejections)."""
+    if ref.chunk is not None:
+        raise ValueError(f"{ref.location}: videos are read whole (count_frames is None)")
     path = Path(ref.location)
     try:
         camera: Intrinsics | Rejection = read_intrinsics_json(path.parent / INTRINSICS_FILE)
@@ -184,3 +186,11 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
             )
     finally:
         capture.release()
+
+
+def count_frames(ref: SessionRef) -> None:
+    """None: a video's frame count is known only by decoding it (containers' counts are
+    estimates), and a chunk could only start by decoding every frame before it, so a video
+    is one unit however long."""
+    del ref
+    return None

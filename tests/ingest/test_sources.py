@@ -28,7 +28,15 @@ from ingest.records import (
     FrameRecord,
     SessionRef,
 )
-from ingest.sources import SOURCES, SourceError, list_sessions, read_session
+from ingest.sources import (
+    MIN_CHUNK_FRAMES,
+    SOURCES,
+    SourceError,
+    chunk_session,
+    list_sessions,
+    plan_units,
+    read_session,
+)
 from ingest.sources.common import numbered_files
 from ingest.sources.kitti_raw import parse_timestamp
 from ingest.synthetic import SynthConfig, make_sequence, write_dataset
@@ -513,3 +521,51 @@ def test_jpeg_quality_is_checked(datasets: dict[str, Path]) -> None:
     ref = list_sessions("kitti-odometry", datasets["kitti-odometry"])[0]
     with pytest.raises(ValueError, match="jpeg_quality"):
         read_session(ref, jpeg_quality=0)
+
+
+@pytest.fixture(scope="module")
+def long_sessions(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """One session per source, long enough for three chunks of MIN_CHUNK_FRAMES."""
+    config = SynthConfig(num_sequences=1, num_frames=14, width=WIDTH, height=HEIGHT, seed=4)
+    roots = {}
+    for source, layout in LAYOUT.items():
+        roots[source] = tmp_path_factory.mktemp(f"long-{layout}")
+        write_dataset(config, layout, roots[source])
+    return roots
+
+
+@pytest.mark.parametrize("source", ALL_SOURCES)
+def test_chunks_read_exactly_their_part_of_a_session(
+    source: str, long_sessions: dict[str, Path]
+) -> None:
+    ref = list_sessions(source, long_sessions[source])[0]
+    whole = list(read_session(ref, jpeg_quality=QUALITY))
+    count = SOURCES[source].count_frames(ref)
+    if source == "video":  # counted only by decoding: one unit however long
+        assert count is None
+        assert chunk_session(ref, MIN_CHUNK_FRAMES) == [ref]
+        return
+    assert count == len(whole) == 14
+    chunks = chunk_session(ref, MIN_CHUNK_FRAMES)
+    assert len(chunks) == 3
+    assert [c.unit for c in chunks] == [f"{ref.name}.c{i:04d}" for i in range(len(chunks))]
+    sizes = [c.stop - c.start for c in chunks]
+    assert max(sizes) <= MIN_CHUNK_FRAMES and max(sizes) - min(sizes) <= 1  # balanced
+    parts = [list(read_session(c, jpeg_quality=QUALITY)) for c in chunks]
+    assert [c[0].index for c in parts] == [c.start for c in chunks]
+    glued = [record for part in parts for record in part]
+    assert [r.source_path for r in glued] == [r.source_path for r in whole]
+    assert [r.index for r in glued] == [r.index for r in whole]
+    assert [r.jpeg for r in glued] == [r.jpeg for r in whole]
+
+
+def test_short_sessions_and_chunking_off_stay_whole(datasets: dict[str, Path]) -> None:
+    ref = list_sessions("sessions", datasets["sessions"])[0]
+    assert chunk_session(ref, 0) == [ref]
+    assert chunk_session(ref, 10_000) == [ref]
+    with pytest.raises(ValueError, match="chunk_frames"):
+        chunk_session(ref, MIN_CHUNK_FRAMES - 1)
+    refs = list_sessions("sessions", datasets["sessions"])
+    units = plan_units(refs, MIN_CHUNK_FRAMES)
+    assert [u.name for u in units] == sorted(u.name for u in units)  # session, then chunk
+    assert {u.name for u in units} == {r.name for r in refs}

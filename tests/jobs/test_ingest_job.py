@@ -221,3 +221,43 @@ def test_killed_job_reruns_to_the_same_output(
         assert (out / shard.relative_to(reference)).read_bytes() == shard.read_bytes()
     assert not list(out.rglob("*.tmp"))
     shutil.rmtree(out)
+
+
+def test_long_sessions_are_ingested_in_chunks(
+    sessions_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "out"
+    assert (
+        run_in_process(monkeypatch, sessions_root, out, "--chunk-frames", "25", "--no-mlflow") == 0
+    )
+    bounds = [0, 23, 46, 70]  # 70 frames in 3 balanced chunks
+    manifest = pq.read_table(out / "manifest.parquet").to_pylist()
+    assert sorted(row["source_path"] for row in manifest) == sorted(input_frames(sessions_root))
+    order = [(row["session"], row["index"]) for row in manifest]
+    assert order == sorted(order)  # session then frame order, across chunks
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["parameters"]["chunk_frames"] == 25
+    records = sorted(p.name for p in (out / "_sessions").glob("*.json"))
+    assert records == sorted(f"{s}.c{c:04d}.json" for s in summary["sessions"] for c in range(3))
+    for name, session in summary["sessions"].items():
+        assert (session["chunks"], session["frames"]) == (3, 70)
+        rows = [row for row in manifest if row["session"] == name]
+        assert {row["split"] for row in rows} == {session["split"]}
+        for start in bounds[:3]:  # dedup starts afresh: a chunk's first usable frame is kept
+            first = next(r for r in rows if r["index"] >= start and r["fate"] != "rejected")
+            assert first["fate"] == "kept"
+    chunk_of = {i: np.searchsorted(bounds, i, side="right") for i in range(70)}
+    shards = [str(out / s["name"]) for s in summary["shards"]]
+    assert all(".c000" in s for s in shards)
+    samples = list(wds.WebDataset(shards, shardshuffle=False))
+    assert len(samples) == summary["samples"]
+    for sample in samples:  # no snippet spans two chunks
+        indices = json.loads(sample["meta.json"])["frame_indices"]
+        assert len({chunk_of[i] for i in indices}) == 1, indices
+    # Resume works per chunk: a lost chunk record is redone, to the same bytes.
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    (out / "_sessions" / records[4]).unlink()
+    assert (
+        run_in_process(monkeypatch, sessions_root, out, "--chunk-frames", "25", "--no-mlflow") == 0
+    )
+    assert before == {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
