@@ -135,11 +135,19 @@ def cpu_preset() -> TrainConfig:
     """Small enough to learn on 2 CPU cores: 128x128, half-width networks, batch 4.
 
     The learning-rate schedule keeps the paper's shape (halve at 40 % of training); patch
-    sides scale with the resolution automatically (32-40 px at 128x128). Smoothness weight
-    1e-3 (monodepth2) instead of the paper's 0.1: in the first, single-process demo (300 steps on
-    synthetic KITTI-path sequences, 2026-12-14) 0.1 flattened depth to a constant (held-out
-    abs rel 0.665 = the constant baseline) while 1e-3 reached 0.618. One short trial, to be
-    settled by the learning benchmark's ablation.
+    sides scale with the resolution automatically (32-40 px at 128x128).
+
+    Two departures from the paper, both measured on the learning benchmark's data (12
+    synthetic worlds on KITTI paths, held-out worlds on 09/10, single-process probes of 2000
+    steps, 2026-12-14; BENCHMARKS.md "learning"):
+
+    - Smoothness weight 1e-3 (monodepth2) instead of 0.1: with 0.1 the depth net collapsed to
+      a spatially constant map (held-out abs rel 1.013 = the constant-depth baseline at every
+      evaluation) while the pose net still learned; with 1e-3 abs rel fell to 0.23.
+    - Both learning rates 2e-3 instead of 1e-3 / 5e-4: at the paper's rates and batch 4 the
+      pose net's translation stayed near zero for the first 400 steps (held-out 5-frame ATE
+      0.93 m, zero motion 1.00); at 2e-3 it reached 0.024 m by step 1500, past the
+      straight-ahead baseline (0.028 m).
     """
     return TrainConfig(
         preset="cpu",
@@ -148,7 +156,7 @@ def cpu_preset() -> TrainConfig:
         depth_net=DepthNetConfig(width_mult=0.5),
         pose_net=PoseNetConfig(width_mult=0.5),
         loss=LossConfig(smoothness_weight=1e-3),
-        optim=OptimConfig(batch_size=4, epochs=20, lr_step_epochs=8),
+        optim=OptimConfig(batch_size=4, epochs=20, lr_step_epochs=8, lr_depth=2e-3, lr_pose=2e-3),
         schedule=ScheduleConfig(
             log_every=5, image_every=50, checkpoint_every=100, val_max_samples=64
         ),

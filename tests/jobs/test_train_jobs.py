@@ -140,7 +140,7 @@ def test_pretrain_finetune_and_resubmission(data: dict[str, Path], tmp_path: Pat
     run = _only_run(client, "pretrain-d1m")
     run_id = run.info.run_id
     assert run.info.status == "FINISHED"
-    assert run.data.params["optim.lr_depth"] == "0.001"
+    assert run.data.params["optim.lr_depth"] == "0.002"  # the cpu preset (auto on a CPU)
     assert run.data.params["job.workers"] == "2"
     assert run.data.params["data.height"] == str(HEIGHT)
     assert run.data.tags["stage"] == "pretrain"
