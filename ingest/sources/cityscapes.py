@@ -177,13 +177,7 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
         PlannedFrame(path=path, timestamp_s=number / FRAME_RATE_HZ, pose=by_number(poses, number))
         for number, path in chunk_of(snippet, ref)
     ]
-    return read_png_frames(
-        planned,
-        session=ref.name,
-        intrinsics=camera,
-        jpeg_quality=jpeg_quality,
-        first_index=ref.start,
-    )
+    return read_png_frames(planned, ref, intrinsics=camera, jpeg_quality=jpeg_quality)
 
 
 def count_frames(ref: SessionRef) -> int:

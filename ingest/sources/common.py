@@ -381,19 +381,19 @@ def read_png_frame(
 
 def read_png_frames(
     frames: Iterable[PlannedFrame],
+    ref: SessionRef,
     *,
-    session: str,
     intrinsics: Intrinsics | Rejection,
     jpeg_quality: int,
-    first_index: int = 0,
 ) -> Iterator[FrameRecord]:
-    """Records of a PNG session's frames in the given (time) order, index from
-    ``first_index`` (a chunk's position in its session).
+    """Records of the frames of session (or chunk) ``ref`` in the given (time) order, index
+    from ``ref.start`` (a chunk's position in its session).
 
     ``intrinsics`` is the session's K, validated once, or the rejection that applies to every
     frame (which are then not decoded at all).
     """
-    for index, frame in enumerate(frames, start=first_index):
+    session = ref.name
+    for index, frame in enumerate(frames, start=ref.start):
         if isinstance(intrinsics, Rejection):
             yield rejected_record(
                 source_path=str(frame.path),

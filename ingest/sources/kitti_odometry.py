@@ -144,13 +144,7 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
                 depth_path=folder / DEPTH_DIR / path.name,
             )
         )
-    return read_png_frames(
-        planned,
-        session=ref.name,
-        intrinsics=camera,
-        jpeg_quality=jpeg_quality,
-        first_index=ref.start,
-    )
+    return read_png_frames(planned, ref, intrinsics=camera, jpeg_quality=jpeg_quality)
 
 
 def count_frames(ref: SessionRef) -> int:

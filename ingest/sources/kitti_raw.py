@@ -142,13 +142,7 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
         )
         for path in chunk_of(numbered_files(drive / IMAGE_DIR, PNG_SUFFIXES), ref)
     ]
-    return read_png_frames(
-        planned,
-        session=ref.name,
-        intrinsics=camera,
-        jpeg_quality=jpeg_quality,
-        first_index=ref.start,
-    )
+    return read_png_frames(planned, ref, intrinsics=camera, jpeg_quality=jpeg_quality)
 
 
 def count_frames(ref: SessionRef) -> int:
