@@ -163,8 +163,15 @@ def _check_server(uri: str) -> None:
         )
 
 
+# The mlflow 3 UI opens an experiment in its GenAI (traces) view unless the experiment says
+# it is model training; this is the tag and value its own "Model training" experiments carry.
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"
+
+
 def get_or_create_experiment(name: str, uri: str) -> str:
-    """The id of experiment ``name``, created (or restored, if deleted) when needed.
+    """The id of experiment ``name``, created (or restored, if deleted) when needed, tagged as a
+    model-training experiment so that the dashboard opens on its runs and charts.
 
     On a sqlite store the artifact location is given explicitly, ``<db dir>/artifacts/<name>``:
     mlflow's default is ``./mlruns/<id>`` under the CWD at creation (ECOSYSTEM #27). Names that
@@ -179,7 +186,9 @@ def get_or_create_experiment(name: str, uri: str) -> str:
     root = artifact_root(uri)
     location = None if root is None else (root / _component(name)).as_uri()
     try:
-        return client.create_experiment(name, artifact_location=location)
+        return client.create_experiment(
+            name, artifact_location=location, tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND}
+        )
     except MlflowException:
         # Another driver created it between our lookup and create.
         experiment = client.get_experiment_by_name(name)

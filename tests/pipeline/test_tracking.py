@@ -64,8 +64,11 @@ def test_init_store_creates_the_database_and_experiments_get_absolute_artifacts(
     assert template_db.is_file()  # init_store made its missing folders too
     experiment_id = tracking.get_or_create_experiment("a/b exp", uri)
     assert tracking.get_or_create_experiment("a/b exp", uri) == experiment_id
-    location = MlflowClient(uri).get_experiment(experiment_id).artifact_location
+    experiment = MlflowClient(uri).get_experiment(experiment_id)
+    location = experiment.artifact_location
     assert location == (tracking.sqlite_path(uri).parent / "artifacts" / "a-b exp").as_uri()
+    # The dashboard opens it as model training (runs and charts), not as a GenAI experiment.
+    assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"
 
 
 def test_unreachable_server_fails_fast_naming_the_uri() -> None:
