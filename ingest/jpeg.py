@@ -221,17 +221,38 @@ def _parse(data: bytes, *, scans: bool) -> tuple[int, int, int, bool, int, int, 
     return (*frame, progressive, num_scans, payload, *first)
 
 
-def inspect_jpeg(data: bytes) -> JpegInfo:
-    """Parse a whole JPEG without decoding pixels: size, scans and payload bytes.
+def inspect_jpeg(data: bytes, *, search_scans: bool = True) -> JpegInfo:
+    """Parse a JPEG without decoding pixels: size, scans and payload bytes.
 
-    Every marker is walked, the entropy-coded data searched to its end: this is the
-    integrity check for JPEG bytes that enter from outside (a marker inside a scan, a file
-    cut short anywhere).
+    With ``search_scans`` every marker is walked and the entropy-coded data searched to its
+    end, so a stray marker inside a scan is found too. Without it, a single-scan file is
+    checked as ``jpeg_payload_size`` measures it: headers to the first scan and an EOI at the
+    very end, which still catches every file cut short (entropy-coded data cannot end in
+    ``FF D9``); other files take the full walk. Ingest uses the fast form: the search over
+    the scan data was a fifth of pass-through ingest time and finds only damage that a
+    decoder would meet anyway.
 
     Raises:
         JpegError: empty, not a JPEG, truncated, or structurally broken (see ``REASONS``).
     """
-    return JpegInfo(*_parse(data, scans=True)[:6])
+    if search_scans:
+        return JpegInfo(*_parse(data, scans=True)[:6])
+    header = _parse(data, scans=False)
+    payload = _single_scan_payload(data, header)
+    if payload is None:
+        return JpegInfo(*_parse(data, scans=True)[:6])
+    width, height, components, progressive, num_scans, _ = header[:6]
+    return JpegInfo(width, height, components, progressive, num_scans, payload)
+
+
+def _single_scan_payload(data: bytes, header: tuple) -> int | None:
+    """The payload of a single-scan file from its header walk and EOI position (see
+    ``jpeg_payload_size``), or None when the file needs the full walk."""
+    _, _, components, progressive, _, _, start, scan_components, more = header
+    single_scan = not progressive and scan_components == components and not more
+    # EOI right at the end, not after 0xFF fill bytes (which are not payload).
+    ends_in_eoi = len(data) - 3 >= start and data[-2:] == b"\xff\xd9" and data[-3] != 0xFF
+    return len(data) - 2 - start if single_scan and ends_in_eoi else None
 
 
 def jpeg_payload_size(data: bytes) -> int:
@@ -254,13 +275,8 @@ def jpeg_payload_size(data: bytes) -> int:
     Raises:
         JpegError: empty, not a JPEG, truncated (no EOI at the end), or broken headers.
     """
-    _, _, components, progressive, _, _, start, scan_components, more = _parse(data, scans=False)
-    single_scan = not progressive and scan_components == components and not more
-    # EOI right at the end, not after 0xFF fill bytes (which are not payload).
-    ends_in_eoi = len(data) - 3 >= start and data[-2:] == b"\xff\xd9" and data[-3] != 0xFF
-    if single_scan and ends_in_eoi:
-        return len(data) - 2 - start
-    return _parse(data, scans=True)[5]
+    payload = _single_scan_payload(data, _parse(data, scans=False))
+    return _parse(data, scans=True)[5] if payload is None else payload
 
 
 def jpeg_dimensions(data: bytes) -> tuple[int, int]:

@@ -10,8 +10,10 @@ The tar stream is the one ``webdataset.TarWriter`` writes (members sorted by nam
 fixed owner, tarfile's end-of-archive padding), byte for byte, but the common member header is
 packed here rather than by ``tarfile`` (its PAX header logic costs ~35 us a member, more than
 copying a 20 KiB JPEG), and every frame is hashed once although three samples store it: the
-shard's ``digest`` is the sha256 of its member list (name, size, sha256 of the bytes), not of
-the file, and identifies exactly the same content.
+shard's ``digest`` is the XXH3-128 of its member list (name, size, XXH3-128 of the bytes), not
+of the file, and identifies the same content. XXH3 (a non-cryptographic 128-bit hash: a
+content identifier for lineage, not a defence against forgery) runs at ~10 GB/s here, sha256
+at ~1 GB/s, which alone took longer than ``tar`` takes to copy the frames.
 
 Output goes through ``pyarrow.fs``, so the root may be a local path or a URI
 (``file://``, ``s3://``, ``gs://``).
@@ -19,7 +21,6 @@ Output goes through ``pyarrow.fs``, so the root may be a local path or a URI
 
 from __future__ import annotations
 
-import hashlib
 import re
 import tarfile
 from collections import OrderedDict
@@ -27,6 +28,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import pyarrow.fs as pafs
+import xxhash
 
 from ingest.schema import ShardSample, encode_sample
 
@@ -78,7 +80,7 @@ class ShardInfo:
     name: str  # relative to the output root
     num_samples: int
     num_bytes: int
-    digest: str  # sha256 of the member list (name, size, sha256 of the bytes), see above
+    digest: str  # XXH3-128 of the member list (name, size, XXH3-128 of the bytes), see above
     keys: tuple[str, ...]
 
 
@@ -102,7 +104,7 @@ def tar_member_header(name: str, size: int) -> bytes:
 
 
 class _MemberDigests:
-    """sha256 of member bytes, remembered for the last few objects (each frame's JPEG is the
+    """XXH3-128 of member bytes, remembered for the last few objects (each frame's JPEG is the
     same bytes object in up to three consecutive samples)."""
 
     def __init__(self) -> None:
@@ -112,7 +114,7 @@ class _MemberDigests:
         hit = self._recent.get(id(data))
         if hit is not None and hit[0] is data:  # the object itself is kept: ids stay unique
             return hit[1]
-        digest = hashlib.sha256(data).digest()
+        digest = xxhash.xxh3_128_digest(data)
         self._recent[id(data)] = (data, digest)
         if len(self._recent) > _DIGEST_CACHE:
             self._recent.popitem(last=False)
@@ -123,7 +125,7 @@ def _write_tar(
     stream: pafs.NativeFile, chunk: list[dict], digests: _MemberDigests
 ) -> tuple[int, str]:
     """Write one shard's samples as a tar stream; returns (bytes written, content digest)."""
-    listing = hashlib.sha256()
+    listing = xxhash.xxh3_128()
     offset = 0
     for encoded in chunk:
         key = encoded["__key__"]

@@ -3,9 +3,9 @@
 The layout of raw fleet logs (``ingest.synthetic``'s ``sessions`` writer follows it):
 
 - Frames: JPEG files (``.jpg`` / ``.jpeg``, any case) in ``images/``. Their bytes pass through
-  untouched: no pixel is decoded. The whole marker structure is walked (``inspect_jpeg``, a
-  header and memchr scan) so that a file cut short inside its scan data is rejected here, with
-  the file named, rather than as a bad sample later.
+  untouched: no pixel is decoded. The headers are walked and the end checked for EOI
+  (``inspect_jpeg(search_scans=False)``), so that a file cut short anywhere is rejected here,
+  with the file named, rather than as a bad sample later.
 - Timestamps: the file name is the capture time in integer **nanoseconds** since the POSIX
   epoch (``1893456000100000000.jpg``); frames are in that order. For a name that is not an
   integer, the ground truth's ``timestamp_ns`` of the image, else None.
@@ -221,7 +221,7 @@ def read_jpeg_frame(
     try:
         data = read_file_bytes(path)
         try:
-            info = jpeg.inspect_jpeg(data)
+            info = jpeg.inspect_jpeg(data, search_scans=False)
         except jpeg.JpegError as error:
             reason = JPEG_REASONS.get(error.reason, REASON_UNREADABLE)
             raise Rejection(reason, f"{path}: {error}") from None

@@ -149,6 +149,11 @@ def test_the_fast_payload_equals_the_full_walk(params: list[int]) -> None:
     for variant in (data, exif, grey.tobytes()):
         assert jpeg_payload_size(variant) == inspect_jpeg(variant).payload_bytes
         assert jpeg_payload_size(variant) == _reference_payload(variant) > 0
+        assert inspect_jpeg(variant, search_scans=False) == inspect_jpeg(variant)
+        sos = variant.index(b"\xff\xda")
+        for cut in (variant[:-1], variant[:-2], variant[: sos + 100]):  # cut short anywhere
+            with pytest.raises(JpegError, match="truncated"):
+                inspect_jpeg(cut, search_scans=False)
 
 
 def test_a_multi_picture_file_is_measured_up_to_its_first_eoi() -> None:
