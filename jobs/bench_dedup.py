@@ -32,7 +32,7 @@ from ingest.dedup import (
     precision_recall,
     thumbnail,
 )
-from ingest.jpeg import jpeg_payload_size
+from ingest.jpeg import inspect_jpeg, jpeg_payload_size
 from ingest.synthetic import SynthConfig, write_dataset
 from ingest.synthetic.layouts import JPEG_QUALITY
 
@@ -326,6 +326,11 @@ def _speed(sessions: list[Session]) -> list[str]:
             jpeg_payload_size(data)
         return len(jpegs)
 
+    def walk() -> int:
+        for data in jpegs:
+            inspect_jpeg(data)
+        return len(jpegs)
+
     def decide() -> int:
         payload_dedup(sizes, rel_threshold=DEFAULT_REL_THRESHOLD)
         return len(sizes)
@@ -354,6 +359,7 @@ def _speed(sessions: list[Session]) -> list[str]:
 
     timed = (
         ("payload parse only (`jpeg_payload_size`)", parse, True),
+        ("for scale: full marker walk with scan search (`inspect_jpeg`)", walk, True),
         ("decision only (`payload_dedup` on sizes)", decide, False),
         ("**parse + decision** (paper rule)", parse_and_decide, True),
         ("thumbnail decode only (`thumbnail`)", decode_thumbs, True),
@@ -366,7 +372,7 @@ def _speed(sessions: list[Session]) -> list[str]:
         throughput = f"{fps * mean_kib / 1024:.0f}" if reads_jpeg else "-"
         rows.append(f"| {label} | {fps:,.0f} | {1e6 / fps:.2f} | {throughput} |")
     end_to_end = rates[parse_and_decide]
-    fleet_fps = end_to_end * mean_kib / FLEET_FRAME_KIB
+    walk_fleet_fps = rates[walk] * mean_kib / FLEET_FRAME_KIB
     verdict = "met" if end_to_end >= TARGET_FPS else "**not met**"
     return [
         "### Speed",
@@ -380,10 +386,12 @@ def _speed(sessions: list[Session]) -> list[str]:
         *rows,
         "",
         f"Target >= {TARGET_FPS:,} frames/s for parse + decision: {verdict}. The parse reads "
-        "no pixels but must find the end of each scan, a C regex search over the "
-        "entropy-coded bytes, so its cost grows with the file size: frames/s ~ the MiB/s "
-        f"above / the file size (~{fleet_fps:,.0f} frames/s for a {FLEET_FRAME_KIB} KiB "
-        "full-resolution fleet frame). The decision itself is negligible.",
+        "no pixels and no scan data: it walks the headers to the first scan, and a baseline "
+        "single-scan file's scan runs to the EOI at its end, so its cost does not grow with "
+        "the file size. The full walk, which also searches the entropy-coded bytes for stray "
+        "markers (a C regex), does grow with it: ~the MiB/s above / the file size "
+        f"(~{walk_fleet_fps:,.0f} frames/s for a {FLEET_FRAME_KIB} KiB full-resolution fleet "
+        "frame). The decision itself is negligible.",
     ]
 
 
