@@ -1,21 +1,27 @@
 """Does it learn? The two-stream model against honest baselines, and the paper's ablation.
 
-    python jobs/benchmark.py learning [--quick] [--steps N] [--sweep]
+    python jobs/benchmark.py learning [--quick] [--steps N] [--arm-steps N] [--sweep]
 
 Data (generated, nothing downloaded): KITTI-layout synthetic sequences, each its own world,
 whose camera paths follow real KITTI trajectories: training worlds on the paths of KITTI
-00/02/05/08, held-out test worlds on 09 and 10 (different worlds, different paths). Every arm
+00/02/05/08, held-out test worlds on 09 and 10 (different worlds, different paths). Every run
 trains with ``jobs/pretrain.py --workers 2`` (Ray Train, DDP, the ``cpu`` preset unless
-overridden) for the same number of steps, logged to mlflow like any job, and is scored by the
-evaluation code of ``jobs/evaluate.py --run`` on the test sequences and on two training
-sequences (train vs test, the paper's Table 4 layout).
+overridden), logged to mlflow like any job (validation on a held-out training world at every
+tenth of the run: the learning curves), and is scored by the evaluation code of
+``jobs/evaluate.py --run`` on the test sequences and on two training sequences.
+
+Budgets, in steps (the wall time is printed with them): the main run (the paper's model)
+``--steps``; the ablation (the paper's Table 4: two-stream and RGB-only pose nets, each with
+and without the noise-patch augmentation, train and test side by side) ``--arm-steps`` for
+every arm alike; ``--sweep`` adds the paper's augmentation sweep (coverage 10-80 %, patch
+sizes) at a third of the arm budget.
 
 Baselines, scored by the same code: zero motion; a constant straight-ahead step (strong under
 the per-snippet scale alignment of snippet ATE); a constant depth (median scaled).
 
-Arms: two-stream and RGB-only pose nets, each with and without the noise-patch augmentation;
-``--sweep`` adds the paper's augmentation sweep (coverage 10-80 %, patch sizes) on a third of
-the budget.
+The tables and a learning-curve figure are logged to a ``summary`` run of the experiment
+``learning-benchmark`` (tracking store: ``$MLFLOW_TRACKING_URI``, else the project's default),
+beside the training runs, and the figure is written to ``docs/learning_curves.png``.
 """
 
 from __future__ import annotations
@@ -26,9 +32,11 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from mlflow.tracking import MlflowClient
 
 from ingest.run import ingest_sequential
 from ingest.session import IngestOptions
@@ -41,6 +49,9 @@ from pipeline.inference import load_model
 from pipeline.metrics import depth_errors, format_metric
 
 REPO = Path(__file__).resolve().parents[1]
+CURVES_PNG = REPO / "docs" / "learning_curves.png"
+EXPERIMENT = "learning-benchmark"
+CURVE_POINTS = 10  # validations (checkpoints) per run
 TRAIN_PATHS, TEST_PATHS = ("00", "02", "05", "08"), ("09", "10")
 SIZE = 128
 STRAIGHT_STEP = np.diag([1.0, 1.0, 1.0, 1.0])
@@ -88,22 +99,39 @@ def make_data(root: Path, quick: bool) -> dict[str, Path]:
     return {"train": train_src, "test": test_src, "shards": root / "shards"}
 
 
+@dataclass(frozen=True)
+class ArmRun:
+    name: str
+    steps: int
+    minutes: float
+    checkpoint: str
+    run_id: str
+
+
 def train_arm(name: str, overrides: list[str], data: dict[str, Path], steps: int,
-              root: Path, uri: str) -> str:  # fmt: skip
-    """Run ``jobs/pretrain.py`` for one arm; return its final checkpoint folder."""
+              root: Path, uri: str) -> ArmRun:  # fmt: skip
+    """Run ``jobs/pretrain.py`` for one arm; return its final checkpoint and mlflow run."""
     command = [sys.executable, str(REPO / "jobs" / "pretrain.py"), "--workers", "2",
                "--shards", str(data["shards"]), "--max-steps", str(steps), "--storage",
-               str(root / "runs"), "--experiment", "learning-benchmark", "--data", "kitti",
-               "--mlflow-uri", uri, "--set", f"schedule.checkpoint_every={max(steps // 4, 1)}",
+               str(root / "runs"), "--experiment", EXPERIMENT, "--data", "kitti",
+               "--mlflow-uri", uri, "--run-name", f"{_slug(name)}-{steps}",
+               "--set", f"schedule.checkpoint_every={max(steps // CURVE_POINTS, 1)}",
                *[item for o in overrides for item in ("--set", o)]]  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     started = time.monotonic()
     result = subprocess.run(command, capture_output=True, text=True, env=env, check=False)
     if result.returncode != 0:
         raise RuntimeError(f"arm {name!r} failed:\n{result.stderr[-3000:]}")
-    print(f"  {name}: {steps} steps in {time.monotonic() - started:.0f} s", file=sys.stderr)
-    line = next(x for x in result.stdout.splitlines() if x.startswith("checkpoint: "))
-    return line.removeprefix("checkpoint: ")
+    minutes = (time.monotonic() - started) / 60
+    print(f"  {name}: {steps} steps in {minutes:.1f} min", file=sys.stderr, flush=True)
+    lines = result.stdout.splitlines()
+    checkpoint = next(x for x in lines if x.startswith("checkpoint: ")).removeprefix("checkpoint: ")
+    run_id = next(x for x in lines if x.startswith("mlflow: run ")).split()[2].rstrip(";")
+    return ArmRun(name, steps, minutes, checkpoint, run_id)
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() else "-" for c in name.lower()).strip("-")
 
 
 def score_model(checkpoint: str, root: Path, names: list[str] | None = None) -> dict[str, float]:
@@ -122,9 +150,9 @@ def score_model(checkpoint: str, root: Path, names: list[str] | None = None) -> 
     return _pool([r.metrics() for r in results])
 
 
-def score_baselines(root: Path) -> dict[str, dict[str, float]]:
+def score_baselines(root: Path, names: list[str] | None = None) -> dict[str, dict[str, float]]:
     zero, straight, depth_rows = [], [], []
-    for ref in sequence_refs("kitti-odometry", str(root), []):
+    for ref in sequence_refs("kitti-odometry", str(root), names or []):
         frames = [eval_frame(record) for record in read_session(ref, jpeg_quality=JPEG_QUALITY)]
         gt = np.stack([f.pose for f in frames])
         for store, step in ((zero, np.eye(4)), (straight, STRAIGHT_STEP)):
@@ -162,63 +190,145 @@ def _cell(metrics: dict[str, float], key: str, digits: int = 3) -> str:
     return format_metric(metrics.get(key, math.nan), digits)
 
 
-def benchmark_learning(quick: bool, steps: int | None, sweep: bool) -> str:
-    steps = steps or (150 if quick else 3000)
+def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
+    """Validation 5-frame ATE and depth abs rel over training steps, one line per run."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    client = MlflowClient(tracking_uri=uri)
+    figure = Figure(figsize=(12.0, 4.5), dpi=100)
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(1, 3)
+    for key, ax, label in (
+        ("val_ate5_mean", axes[0], "validation ATE, 5 frames (m)"),
+        ("val_abs_rel", axes[1], "validation depth abs rel"),
+        ("val_photometric", axes[2], "validation photometric loss"),
+    ):
+        for run in runs:
+            history = sorted(client.get_metric_history(run.run_id, key), key=lambda m: m.step)
+            if history:
+                ax.plot([m.step for m in history], [m.value for m in history], marker="o",
+                        markersize=3, label=f"{run.name} ({run.steps})")  # fmt: skip
+        ax.set(xlabel="step", ylabel=label)
+        ax.grid(alpha=0.3)
+    axes[0].set_yscale("log")
+    axes[0].legend(fontsize=7)
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path)
+
+
+def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] | None) -> str:
+    train_ate = _cell(train, "ate5_mean", 4) if train is not None else "-"
+    train_depth = _cell(train, "depth_abs_rel") if train is not None else "-"
+    return (
+        f"| {name} | {steps} | {_cell(test, 'ate5_mean', 4)} | {_cell(test, 'ate3_mean', 4)} | "
+        f"{_cell(test, 't_rel_snippet', 1)} | {_cell(test, 'r_rel_snippet', 2)} | "
+        f"{_cell(test, 'depth_abs_rel')} | {_cell(test, 'depth_a1')} | {train_ate} | "
+        f"{train_depth} |"
+    )
+
+
+HEADER = [
+    "| model | steps | test ATE5 (m) | test ATE3 (m) | test t_rel % (snippet) | "
+    "test r_rel deg/100m (snippet) | test depth abs rel | test delta<1.25 | train ATE5 (m) | "
+    "train depth abs rel |",
+    "|---|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def benchmark_learning(quick: bool, steps: int | None, arm_steps: int | None, sweep: bool) -> str:
+    main_steps = steps or (150 if quick else 6000)
+    arm_steps = arm_steps or (150 if quick else 2000)
     started = time.monotonic()
+    uri = tracking.resolve_tracking_uri(None)
+    tracking.init_store(uri)
+    train_names = [f"{i:02d}" for i in range(2)]
     with tempfile.TemporaryDirectory(prefix="bench_learning_") as tmp:
         root = Path(tmp)
-        uri = f"sqlite:///{root / 'mlflow.db'}"
-        uri = os.environ.get("MLFLOW_TRACKING_URI", uri)
-        tracking.init_store(uri)
         data = make_data(root, quick)
-        arms = dict(ARMS)
-        if sweep:
-            arms |= SWEEP
-        rows = []
-        for name, overrides in arms.items():
-            arm_steps = steps if name in ARMS else max(steps // 3, 1)
-            checkpoint = train_arm(name, overrides, data, arm_steps, root, uri)
-            train_names = [f"{i:02d}" for i in range(2)]
-            rows.append((name, arm_steps, score_model(checkpoint, data["test"]),
-                         score_model(checkpoint, data["train"], train_names)))  # fmt: skip
+
+        def run(name: str, overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
+            arm = train_arm(name, overrides, data, budget, root, uri)
+            test = score_model(arm.checkpoint, data["test"])
+            train = score_model(arm.checkpoint, data["train"], train_names)
+            return arm, test, train
+
+        main = run("two-stream + patches (paper)", ARMS["two-stream + patches (paper)"],
+                   main_steps)  # fmt: skip
+        ablation = [run(name, overrides, arm_steps) for name, overrides in ARMS.items()]
+        swept = [run(n, o, max(arm_steps // 3, 1)) for n, o in SWEEP.items()] if sweep else []
         baselines = score_baselines(data["test"])
+        train_baselines = score_baselines(data["train"], train_names)
     minutes = (time.monotonic() - started) / 60
+    runs = [main[0]] + [r[0] for r in ablation + swept]
+
     lines = [
-        f"Budget: {steps} steps per ablation arm (`cpu` preset, 2 Ray Train workers, batch 4, "
-        f"{SIZE}x{SIZE}), {minutes:.0f} min in all on this machine"
+        f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min), ablation arms "
+        f"{arm_steps} steps each"
+        + (f", sweep arms {max(arm_steps // 3, 1)} steps each" if sweep else "")
+        + f"; `cpu` preset (lr 2e-3, smoothness 1e-3), 2 Ray Train workers, batch 4, "
+        f"{SIZE}x{SIZE}; {minutes:.0f} min in all on this machine"
         + (" (`--quick`: a plumbing check, not the proof)" if quick else "")
-        + ". Test: 2 held-out worlds on KITTI 09/10 paths; train: 2 training worlds.",
+        + ". Test: 2 held-out worlds on KITTI 09/10 paths; train: 2 training worlds (00/02 "
+        "paths). Snippet ATE per the SfMLearner protocol (per-snippet least-squares scale).",
         "",
-        "| model | steps | test ATE5 (m) | test ATE3 (m) | test t_rel % (snippet) | "
-        "test depth abs rel | test delta<1.25 | train ATE5 (m) |",
-        "|---|---|---|---|---|---|---|---|",
+        "### The learned model against the baselines",
+        "",
+        *HEADER,
+        _row(f"**{main[0].name}**", str(main_steps), main[1], main[2]),
     ]
-    for name, arm_steps, test, train in rows:
-        lines.append(
-            f"| {name} | {arm_steps} | {_cell(test, 'ate5_mean', 4)} | "
-            f"{_cell(test, 'ate3_mean', 4)} | {_cell(test, 't_rel_snippet', 1)} | "
-            f"{_cell(test, 'depth_abs_rel')} | {_cell(test, 'depth_a1')} | "
-            f"{_cell(train, 'ate5_mean', 4)} |"
-        )
     for name, metrics in baselines.items():
-        lines.append(
-            f"| baseline: {name} | - | {_cell(metrics, 'ate5_mean', 4)} | "
-            f"{_cell(metrics, 'ate3_mean', 4)} | {_cell(metrics, 't_rel_snippet', 1)} | "
-            f"{_cell(metrics, 'depth_abs_rel')} | {_cell(metrics, 'depth_a1')} | - |"
-        )
-    paper = rows[0][2]
-    straight = baselines["constant straight-ahead"]
-    beats = paper["ate5_mean"] < straight["ate5_mean"] and paper["ate5_mean"] < baselines[
-        "zero motion"]["ate5_mean"]  # fmt: skip
+        lines.append(_row(f"baseline: {name}", "-", metrics, train_baselines[name]))
+    lines += ["", "### Ablation (the paper's Table 4), same budget per arm", "", *HEADER]
+    lines += [_row(arm.name, str(arm.steps), test, train) for arm, test, train in ablation]
+    if swept:
+        lines += ["", "### Augmentation sweep (reduced budget)", "", *HEADER]
+        lines += [_row(arm.name, str(arm.steps), test, train) for arm, test, train in swept]
+
+    paper, straight, zero = main[1], baselines["constant straight-ahead"], baselines["zero motion"]
+    beats = paper["ate5_mean"] < min(straight["ate5_mean"], zero["ate5_mean"])
     depth_beats = paper.get("depth_abs_rel", math.inf) < baselines["constant depth"].get(
         "depth_abs_rel", -math.inf)  # fmt: skip
     lines += [
         "",
         f"- Pose: the paper's model {'beats' if beats else 'does NOT beat'} both motion "
         f"baselines on test 5-frame ATE ({_cell(paper, 'ate5_mean', 4)} m vs straight-ahead "
-        f"{_cell(straight, 'ate5_mean', 4)} m).",
+        f"{_cell(straight, 'ate5_mean', 4)} m, zero motion {_cell(zero, 'ate5_mean', 4)} m; "
+        f"{paper['ate5_mean'] / straight['ate5_mean']:.2f}x the straight-ahead error).",
         f"- Depth: {'beats' if depth_beats else 'does NOT beat'} the constant-depth baseline "
         f"(abs rel {_cell(paper, 'depth_abs_rel')} vs "
         f"{_cell(baselines['constant depth'], 'depth_abs_rel')}).",
+        f"- Learning curves (validation on a held-out training world, every tenth of each "
+        f"run): `docs/{CURVES_PNG.name}`, and the runs themselves in mlflow experiment "
+        f"`{EXPERIMENT}`.",
+        "",
+        f"![learning curves]({CURVES_PNG.relative_to(REPO).as_posix()})",
     ]
-    return "\n".join(lines)
+    table = "\n".join(lines)
+    plot_curves(runs, uri, CURVES_PNG)
+    _log_summary(uri, table, runs, main, ablation + swept, baselines)
+    return table
+
+
+def _log_summary(uri: str, table: str, runs: list[ArmRun], main: tuple, arms: list[tuple],
+                 baselines: dict[str, dict[str, float]]) -> None:  # fmt: skip
+    """The tables, the figure and every score as one mlflow run beside the training runs."""
+    tracker = tracking.Tracker(uri)
+    tracker.start(EXPERIMENT, run_name="summary", tags={"benchmark": "learning"})
+    metrics = {}
+    for prefix, (arm, test, _) in [("main", main)] + [(_slug(a[0].name), a) for a in arms]:
+        for key in ("ate5_mean", "ate3_mean", "depth_abs_rel", "depth_a1"):
+            if key in test and not math.isnan(test[key]):
+                metrics[f"{prefix}.{arm.steps}.test_{key}"] = test[key]
+    for name, values in baselines.items():
+        for key in ("ate5_mean", "ate3_mean", "depth_abs_rel"):
+            if key in values and not math.isnan(values[key]):
+                metrics[f"baseline.{_slug(name)}.test_{key}"] = values[key]
+    tracker.log_metrics(metrics, 0)
+    tracker.set_tags({f"run.{_slug(r.name)}.{r.steps}": r.run_id for r in runs})
+    with tempfile.TemporaryDirectory() as folder:
+        Path(folder, "learning.md").write_text(table)
+        Path(folder, CURVES_PNG.name).write_bytes(CURVES_PNG.read_bytes())
+        tracker.log_artifacts(folder)
+    tracker.end()

@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     infer.add_argument("--quick", action="store_true")
     learning = sub.add_parser("learning", help="learned model vs baselines, the paper's ablation")
     learning.add_argument("--quick", action="store_true", help="a plumbing check (minutes)")
-    learning.add_argument("--steps", type=int, default=None, help="steps per ablation arm")
+    learning.add_argument("--steps", type=int, default=None, help="steps of the main run")
+    learning.add_argument("--arm-steps", type=int, default=None, help="steps per ablation arm")
     learning.add_argument("--sweep", action="store_true", help="add the augmentation sweep")
     for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning):
         p.add_argument("--no-write", action="store_true", help="print only")
@@ -138,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_learning import benchmark_learning
 
         title = "Learning: the model against baselines, and the ablation (learning)"
-        body = benchmark_learning(args.quick, args.steps, args.sweep)
+        body = benchmark_learning(args.quick, args.steps, args.arm_steps, args.sweep)
     elif args.name == "infer":
         from jobs.bench_infer import benchmark_infer
 
