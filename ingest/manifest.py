@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from typing import Any
 
 import pyarrow as pa
@@ -88,49 +88,70 @@ def _order(record: dict[str, Any]) -> tuple[str, int]:
     return record["session"], -1 if chunk is None else chunk
 
 
-def dataset_digest(records: Sequence[dict[str, Any]]) -> str:
-    """sha256 over every shard's name and digest and every manifest row, in unit order."""
-    digest = hashlib.sha256()
-    for record in sorted(records, key=_order):
-        digest.update(json.dumps(record, sort_keys=True).encode())
-    return digest.hexdigest()
+class _SessionTally:
+    """Counts of one session over its units (chunks), built one record at a time."""
+
+    def __init__(self, split: str) -> None:
+        self.split, self.chunks, self.samples = split, 0, 0
+        self.fates = {FATE_KEPT: 0, FATE_REDUNDANT: 0, FATE_REJECTED: 0}
+        self.reasons: dict[str, int] = {}
+
+    def add(self, record: dict[str, Any]) -> None:
+        self.chunks += 1
+        self.samples += sum(s["num_samples"] for s in record["shards"])
+        for row in record["rows"]:
+            self.fates[row["fate"]] += 1
+            if row["fate"] == FATE_REJECTED:
+                self.reasons[row["reason"]] = self.reasons.get(row["reason"], 0) + 1
+
+    def summary(self) -> dict[str, Any]:
+        usable = self.fates[FATE_KEPT] + self.fates[FATE_REDUNDANT]
+        return {
+            "split": self.split,  # whole sessions are split, their chunks follow
+            "chunks": self.chunks,
+            "frames": sum(self.fates.values()),
+            "kept": self.fates[FATE_KEPT],
+            "redundant": self.fates[FATE_REDUNDANT],
+            "rejected": self.fates[FATE_REJECTED],
+            "rejected_reasons": self.reasons,
+            "keep_ratio": self.fates[FATE_KEPT] / usable if usable else 0.0,
+            "samples": self.samples,
+        }
 
 
 def write_manifest_and_summary(
-    root: str, records: Sequence[dict[str, Any]], parameters: dict[str, Any]
+    root: str, records: Iterable[dict[str, Any]], parameters: dict[str, Any]
 ) -> dict[str, Any]:
-    """Merge session records into ``manifest.parquet`` and ``summary.json``; return the summary."""
-    ordered = sorted(records, key=_order)
-    rows = [row for record in ordered for row in record["rows"]]
-    table = pa.Table.from_pylist(rows, schema=MANIFEST_SCHEMA)
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
-    _write_atomic(root, MANIFEST_FILE, sink.getvalue().to_pybytes())
+    """Merge unit records into ``manifest.parquet`` and ``summary.json``; return the summary.
 
-    units: dict[str, list[dict[str, Any]]] = {}
-    for record in ordered:
-        units.setdefault(record["session"], []).append(record)
-    sessions = {}
-    for session, parts in units.items():
-        session_rows = [row for record in parts for row in record["rows"]]
-        fates = [row["fate"] for row in session_rows]
-        usable = sum(f != FATE_REJECTED for f in fates)
-        reasons: dict[str, int] = {}
-        for row in session_rows:
-            if row["fate"] == FATE_REJECTED:
-                reasons[row["reason"]] = reasons.get(row["reason"], 0) + 1
-        sessions[session] = {
-            "split": parts[0]["split"],  # whole sessions are split, chunks follow
-            "chunks": len(parts),
-            "frames": len(fates),
-            "kept": fates.count(FATE_KEPT),
-            "redundant": fates.count(FATE_REDUNDANT),
-            "rejected": fates.count(FATE_REJECTED),
-            "rejected_reasons": reasons,
-            "keep_ratio": fates.count(FATE_KEPT) / usable if usable else 0.0,
-            "samples": sum(s["num_samples"] for record in parts for s in record["shards"]),
-        }
-    shards = [dict(s, split=r["split"]) for r in ordered for s in r["shards"]]
+    ``records`` is consumed one at a time (pass a generator that reads them from disk with
+    ``iter_records``), so the merge holds one unit's rows, not the dataset's: a million-frame
+    ingest merges in flat memory. Records are sorted by (session, chunk) first if they arrive
+    as a list; a generator must yield them in that order. The digest is sha256 over every
+    record (manifest rows and shard names and digests) in that order.
+    """
+    if isinstance(records, Sequence):
+        records = sorted(records, key=_order)
+    fs, base = resolve_root(root)
+    final = f"{base}/{MANIFEST_FILE}"
+    fs.create_dir(base, recursive=True)
+    digest = hashlib.sha256()
+    sessions: dict[str, _SessionTally] = {}
+    shards: list[dict[str, Any]] = []
+    last: tuple[str, int] | None = None
+    with fs.open_output_stream(final + TMP_SUFFIX) as stream:
+        writer = pq.ParquetWriter(stream, MANIFEST_SCHEMA)
+        for record in records:
+            if last is not None and _order(record) <= last:
+                raise ValueError(f"records out of (session, chunk) order at {_order(record)}")
+            last = _order(record)
+            writer.write_table(pa.Table.from_pylist(record["rows"], schema=MANIFEST_SCHEMA))
+            digest.update(json.dumps(record, sort_keys=True).encode())
+            sessions.setdefault(record["session"], _SessionTally(record["split"])).add(record)
+            shards.extend(dict(s, split=record["split"]) for s in record["shards"])
+        writer.close()
+    fs.move(final + TMP_SUFFIX, final)
+    per_session = {name: tally.summary() for name, tally in sessions.items()}
     splits = {
         split: sum(s["num_samples"] for s in shards if s["split"] == split)
         for split in sorted({s["split"] for s in shards})
@@ -138,15 +159,29 @@ def write_manifest_and_summary(
     summary = {
         "schema_version": SCHEMA_VERSION,
         "parameters": parameters,
-        "frames": len(rows),
-        "kept": sum(s["kept"] for s in sessions.values()),
-        "redundant": sum(s["redundant"] for s in sessions.values()),
-        "rejected": sum(s["rejected"] for s in sessions.values()),
+        "frames": sum(s["frames"] for s in per_session.values()),
+        "kept": sum(s["kept"] for s in per_session.values()),
+        "redundant": sum(s["redundant"] for s in per_session.values()),
+        "rejected": sum(s["rejected"] for s in per_session.values()),
         "samples": sum(splits.values()),
         "samples_per_split": splits,
-        "sessions": sessions,
+        "sessions": per_session,
         "shards": shards,
-        "digest": dataset_digest(ordered),
+        "digest": digest.hexdigest(),
     }
     _write_atomic(root, SUMMARY_FILE, json.dumps(summary, indent=1, sort_keys=True).encode())
     return summary
+
+
+def iter_records(root: str, units: Iterable[str]) -> Iterator[dict[str, Any]]:
+    """The records of completed ``units``, read from ``root`` one at a time, in (session,
+    chunk) order (``units`` as ``SessionRef.unit`` names of ``plan_units``).
+
+    Raises:
+        ValueError: a unit without a record (not completed).
+    """
+    for unit in units:
+        record = load_session_record(root, unit)
+        if record is None:
+            raise ValueError(f"{root}: unit {unit} has no record in {SESSIONS_DIR}/")
+        yield record

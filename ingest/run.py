@@ -11,9 +11,9 @@ from pathlib import Path
 from typing import Any
 
 from ingest.manifest import (
+    iter_records,
     load_session_record,
     save_session_record,
-    session_to_record,
     write_manifest_and_summary,
 )
 from ingest.session import IngestOptions, ingest_session
@@ -24,15 +24,13 @@ def ingest_sequential(
     source: str, input_root: str | Path, out: str, options: IngestOptions
 ) -> dict[str, Any]:
     """Ingest every session of ``input_root`` into ``out``; returns the summary."""
-    records = []
-    for unit in plan_units(list_sessions(source, input_root), options.chunk_frames):
-        record = load_session_record(out, unit.unit)
-        if record is None:
+    units = plan_units(list_sessions(source, input_root), options.chunk_frames)
+    for unit in units:
+        if load_session_record(out, unit.unit) is None:
             frames = list(read_session(unit, jpeg_quality=options.jpeg_quality))
             result = ingest_session(
                 frames, source=source, root=out, options=options, chunk=unit.chunk
             )
             save_session_record(out, result)
-            record = session_to_record(result)
-        records.append(record)
+    records = iter_records(out, [unit.unit for unit in units])
     return write_manifest_and_summary(out, records, {"source": source, **vars(options)})

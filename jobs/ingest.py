@@ -32,7 +32,6 @@ prepare_process()  # before anything imports ray
 import argparse
 import os
 import time
-from typing import Any
 
 import ray
 
@@ -40,9 +39,9 @@ from ingest.dedup import DEFAULT_REL_THRESHOLD
 from ingest.images import parse_size
 from ingest.manifest import (
     MANIFEST_FILE,
+    iter_records,
     load_session_record,
     save_session_record,
-    session_to_record,
     write_manifest_and_summary,
 )
 from ingest.records import SessionRef
@@ -55,12 +54,13 @@ EXIT_REJECTIONS = 3  # --strict and some frame was rejected
 TASK_RETRIES = 3
 
 
-def _ingest_one(ref: SessionRef, out: str, options: IngestOptions) -> dict[str, Any]:
-    """Ray task body: read, ingest and record one unit (a session or a chunk of one)."""
+def _ingest_one(ref: SessionRef, out: str, options: IngestOptions) -> int:
+    """Ray task body: read, ingest and record one unit (a session or a chunk of one); returns
+    its frame count. The record stays on disk (the driver merges from there, one at a time)."""
     frames = list(read_session(ref, jpeg_quality=options.jpeg_quality))
     result = ingest_session(frames, source=ref.source, root=out, options=options, chunk=ref.chunk)
     save_session_record(out, result)
-    return session_to_record(result)
+    return len(result.rows)
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -178,8 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     refs = list_sessions(args.source, source_root)
     units = plan_units(refs, options.chunk_frames)
-    records = {unit.unit: load_session_record(out, unit.unit) for unit in units}
-    todo = [unit for unit in units if records[unit.unit] is None]
+    todo = [unit for unit in units if load_session_record(out, unit.unit) is None]
     chunked = f" in {len(units)} units (chunks of <= {options.chunk_frames} frames)"
     print(
         f"ingest: {len(refs)} sessions in {source_root}"
@@ -199,8 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             ref = pending.pop(done[0])
-            records[ref.unit] = ray.get(done[0])
-            frames += len(records[ref.unit]["rows"])
+            frames += ray.get(done[0])
             elapsed = time.perf_counter() - start
             finished = len(todo) - len(pending)
             eta = elapsed / finished * len(pending)
@@ -212,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
         ray.shutdown()
 
     parameters = {"source": args.source, "input": source_root, **vars(options)}
-    summary = write_manifest_and_summary(out, list(records.values()), parameters)
+    records = iter_records(out, [unit.unit for unit in units])  # read one at a time
+    summary = write_manifest_and_summary(out, records, parameters)
     print(
         f"{'session':<32} {'split':<6} {'frames':>7} {'kept':>6} {'redund.':>7} "
         f"{'reject.':>7} {'samples':>7}"
