@@ -1,13 +1,17 @@
 """A real Ray head on this machine, bound to 127.0.0.1: start, stop, status.
 
     python infra/local/ray_head.py start [--cpus 2] [--port 6379] [--dashboard-port 8265]
+                                         [--agent-port 52365]
     python infra/local/ray_head.py status
     python infra/local/ray_head.py stop
 
 ``start`` runs ``ray start --head --block`` in the background with
 ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (otherwise Ray binds to the machine's network address;
 ECOSYSTEM #20), waits until the dashboard's Jobs API answers (with the auth token Ray 2.61
-creates in ``~/.ray/auth_token``; ECOSYSTEM #19), and records the PID and addresses in
+creates in ``~/.ray/auth_token``; ECOSYSTEM #19) and so does the head node's dashboard agent,
+which runs submitted jobs (the dashboard answers seconds before it, and a submission in
+between fails with "No available agent"; a port another Ray's agent holds keeps it from
+starting at all), and records the PID and addresses in
 ``<state dir>/ray-head.json``. It is idempotent: a healthy head it started before is reused.
 ``stop`` sends SIGTERM to that one process only, which drains and stops the processes it
 started (never ``ray stop``, which would kill every Ray of the user), and waits for it.
@@ -41,14 +45,16 @@ def temp_dir() -> Path:
 
 
 def healthy(state: dict) -> bool:
-    """The Jobs API answers (with the auth token when Ray created one)."""
+    """The Jobs API and the job agent answer (with the auth token when Ray created one)."""
     headers = {}
     if TOKEN_FILE.is_file():
         headers["Authorization"] = f"Bearer {TOKEN_FILE.read_text().strip()}"
-    return service.http_ok(f"{state['dashboard_url']}/api/version", headers)
+    return service.http_ok(f"{state['dashboard_url']}/api/version", headers) and (
+        "agent_url" not in state or service.http_ok(f"{state['agent_url']}/api/healthz", headers)
+    )
 
 
-def start(state_dir: Path, cpus: int, port: int, dashboard_port: int) -> dict:
+def start(state_dir: Path, cpus: int, port: int, dashboard_port: int, agent_port: int) -> dict:
     command = [
         service.executable("ray"),
         "start",
@@ -64,6 +70,8 @@ def start(state_dir: Path, cpus: int, port: int, dashboard_port: int) -> dict:
         HOST,
         "--dashboard-port",
         str(dashboard_port),
+        "--dashboard-agent-listen-port",
+        str(agent_port),
         "--disable-usage-stats",
         "--temp-dir",
         str(temp_dir()),
@@ -77,6 +85,7 @@ def start(state_dir: Path, cpus: int, port: int, dashboard_port: int) -> dict:
         info={
             "gcs_address": f"{HOST}:{port}",
             "dashboard_url": f"http://{HOST}:{dashboard_port}",
+            "agent_url": f"http://{HOST}:{agent_port}",
             "temp_dir": str(temp_dir()),
         },
         env=LOOPBACK_ENV,
@@ -96,11 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpus", type=int, default=os.cpu_count())
     p.add_argument("--port", type=int, default=6379)
     p.add_argument("--dashboard-port", type=int, default=8265)
+    p.add_argument("--agent-port", type=int, default=52365, help="the dashboard agent's HTTP")
     p.add_argument("--state-dir", type=Path, default=DEFAULT_STATE_DIR)
     args = p.parse_args(argv)
     if args.action == "start":
         try:
-            start(args.state_dir, args.cpus, args.port, args.dashboard_port)
+            start(args.state_dir, args.cpus, args.port, args.dashboard_port, args.agent_port)
         except RuntimeError as error:
             print(f"ray_head: {error}", file=sys.stderr)
             return 1

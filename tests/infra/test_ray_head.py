@@ -19,7 +19,8 @@ pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "infra" / "local" / "ray_head.py"
-PORT, DASHBOARD_PORT = 6411, 8411  # not the defaults: a developer's own head may be running
+PORT, DASHBOARD_PORT, AGENT_PORT = 6411, 8411, 52411  # not the defaults: a developer's own
+# head, or the dashboard agent of any local Ray, may be running
 
 
 def _head(state: Path, *args: str) -> subprocess.CompletedProcess:
@@ -40,6 +41,7 @@ def _cluster_processes(temp_dir: str) -> list[str]:
 def test_start_submit_ingest_and_stop(tmp_path: Path) -> None:
     state = tmp_path / "state"
     ports = ["--port", str(PORT), "--dashboard-port", str(DASHBOARD_PORT), "--cpus", "2"]
+    ports += ["--agent-port", str(AGENT_PORT)]
     started = _head(state, "start", *ports)
     try:
         assert started.returncode == 0, started.stdout + started.stderr

@@ -9,9 +9,9 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -142,39 +142,30 @@ def test_ingest_job_accounts_for_every_frame_and_reruns_identically(
 
 
 @pytest.fixture
-def ray_head():
-    """A loopback Ray head node for jobs started as separate processes; stopped afterwards."""
-    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    ray = str(Path(sys.executable).with_name("ray"))
-    # Short: Ray's Unix socket paths live under it and must stay within 107 characters.
-    temp_dir = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))
+def ray_head(tmp_path: Path):
+    """A loopback Ray head (infra/local/ray_head.py) for jobs started as separate processes;
+    stopped afterwards, and only it: other Ray instances on the machine are left alone."""
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    script = [sys.executable, str(REPO / "infra" / "local" / "ray_head.py")]
+    state = ["--state-dir", str(tmp_path / "ray-head")]
+    ports = [str(_free_port()) for _ in range(3)]
+    started = subprocess.run(
+        [*script, "start", *state, "--cpus", "2", "--port", ports[0], "--dashboard-port",
+         ports[1], "--agent-port", ports[2]],
+        env=env, capture_output=True, text=True, timeout=180, check=False,
+    )  # fmt: skip
     try:
-        subprocess.run(
-            [
-                ray,
-                "start",
-                "--head",
-                "--num-cpus",
-                "2",
-                "--node-ip-address",
-                "127.0.0.1",
-                "--port",
-                "0",
-                "--include-dashboard",
-                "false",
-                "--disable-usage-stats",
-                f"--temp-dir={temp_dir}",
-            ],
-            check=True,
-            env=env,
-            capture_output=True,
-            timeout=120,
-        )
-        address = (temp_dir / "ray_current_cluster").read_text().strip()
-        yield dict(env, RAY_ADDRESS=address)
+        assert started.returncode == 0, started.stdout + started.stderr
+        head = json.loads((tmp_path / "ray-head" / "ray-head.json").read_text())
+        yield dict(env, RAY_ADDRESS=head["gcs_address"])
     finally:
-        subprocess.run([ray, "stop", "--force"], env=env, capture_output=True, timeout=120)
-        shutil.rmtree(temp_dir, ignore_errors=True)
+        subprocess.run([*script, "stop", *state], env=env, capture_output=True, timeout=120)
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
 
 
 def test_killed_job_reruns_to_the_same_output(
