@@ -101,12 +101,15 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--quick", action="store_true")
     infer = sub.add_parser("infer", help="pose inference frames/s at 320x320 (paper preset)")
     infer.add_argument("--quick", action="store_true")
+    scale = sub.add_parser("scale", help="ingest of 100k+ frames: frames/s, flat memory")
+    scale.add_argument("--frames", type=int, default=100_000)
+    scale.add_argument("--quick", action="store_true")
     learning = sub.add_parser("learning", help="learned model vs baselines, the paper's ablation")
     learning.add_argument("--quick", action="store_true", help="a plumbing check (minutes)")
     learning.add_argument("--steps", type=int, default=None, help="steps of the main run")
     learning.add_argument("--arm-steps", type=int, default=None, help="steps per ablation arm")
     learning.add_argument("--sweep", action="store_true", help="add the augmentation sweep")
-    for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning):
+    for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning, scale):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -140,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
 
         title = "Learning: the model against baselines, and the ablation (learning)"
         body = benchmark_learning(args.quick, args.steps, args.arm_steps, args.sweep)
+    elif args.name == "scale":
+        from jobs.bench_scale import benchmark_scale
+
+        title, body = "Ingest at scale (scale)", benchmark_scale(args.frames, args.quick)
     elif args.name == "infer":
         from jobs.bench_infer import benchmark_infer
 
