@@ -39,9 +39,11 @@ MARKER = ("start", "--head", "--block")
 LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
 
 
-def temp_dir() -> Path:
-    # Ray's Unix sockets live under its temp dir and must stay under ~100 characters.
-    return Path(f"/tmp/twostream-ray-{os.getuid()}")
+def temp_dir(port: int) -> Path:
+    # Ray's Unix sockets live under its temp dir and must stay under ~100 characters. One per
+    # GCS port: two heads sharing a temp dir share its runtime-env package cache, and a job
+    # on one then fails to fetch its working dir ("Failed to download runtime_env file").
+    return Path(f"/tmp/twostream-ray-{os.getuid()}-{port}")
 
 
 def healthy(state: dict) -> bool:
@@ -74,7 +76,7 @@ def start(state_dir: Path, cpus: int, port: int, dashboard_port: int, agent_port
         str(agent_port),
         "--disable-usage-stats",
         "--temp-dir",
-        str(temp_dir()),
+        str(temp_dir(port)),
     ]
     state = service.start(
         state_dir,
@@ -86,7 +88,7 @@ def start(state_dir: Path, cpus: int, port: int, dashboard_port: int, agent_port
             "gcs_address": f"{HOST}:{port}",
             "dashboard_url": f"http://{HOST}:{dashboard_port}",
             "agent_url": f"http://{HOST}:{agent_port}",
-            "temp_dir": str(temp_dir()),
+            "temp_dir": str(temp_dir(port)),
         },
         env=LOOPBACK_ENV,
     )
