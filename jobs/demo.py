@@ -1,6 +1,6 @@
 """The whole pipeline end to end on generated data, the way a user runs it (``make demo``).
 
-    python jobs/demo.py [--scale 1] [--keep-ray]
+    python jobs/demo.py [--scale 1] [--keep-ray] [--quick] [--data DIR]
 
 1. Generates a synthetic fleet set (``sessions`` layout, stop-and-go drives, so dedup has
    work) and a KITTI-layout set whose camera paths come from real KITTI trajectories: train
@@ -14,10 +14,11 @@
    prints the paper-style table, then the command that opens the mlflow dashboard.
 
 Every command is printed before it runs. The Ray head it started is stopped at the end (also
-on failure or Ctrl-C). Data goes to ``data/demo/``, runs to the default mlflow store
-``data/mlflow/``. ``--scale N`` multiplies frames and steps (default 1: about 6 minutes on 2
-cores). The demo shows the machinery; a model that beats the baselines needs the budget of
-``jobs/benchmark.py learning``.
+on failure or Ctrl-C). Data goes to ``data/demo/`` (``--data``), runs to the default mlflow
+store ``data/mlflow/`` (or ``$MLFLOW_TRACKING_URI``). ``--scale N`` multiplies frames and
+steps (default 1: about 6 minutes on 2 cores); ``--quick`` is the same pipeline at a plumbing
+size (tests use it). The demo shows the machinery; a model that beats the baselines needs
+the budget of ``jobs/benchmark.py learning``.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ import shlex
 import shutil
 import subprocess
 import time
+from dataclasses import dataclass
 
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -70,19 +72,39 @@ def run(command: list[str], env: dict[str, str] | None = None) -> str:
     return result.stdout
 
 
-def synthesize(data: Path, scale: int) -> dict[str, Path]:
-    frames = str(60 * scale)
+@dataclass(frozen=True)
+class Size:
+    """How big a demo is: frames per synthetic sequence and training steps."""
+
+    sequences: int  # multiplies the number of synthetic sequences
+    frames: int
+    test_frames: int
+    pretrain_steps: int
+    finetune_steps: int
+    extra: tuple[str, ...] = ()  # --set overrides of both training jobs
+
+
+def demo_size(scale: int, quick: bool) -> Size:
+    if quick:  # every stage and every logged kind of thing, in the fewest steps
+        every = ("--set", "schedule.image_every=4", "--set", "schedule.checkpoint_every=6")
+        return Size(1, frames=16, test_frames=24, pretrain_steps=12, finetune_steps=8, extra=every)
+    return Size(scale, 60 * scale, 100 * scale, 300 * scale, 150 * scale)
+
+
+def synthesize(data: Path, size: Size) -> dict[str, Path]:
+    frames = str(size.frames)
     fleet, kitti, test = data / "fleet_src", data / "kitti_src", data / "kitti_test"
     for folder in (fleet, kitti, test):
         shutil.rmtree(folder, ignore_errors=True)
     common = ["--size", SIZE, "--quiet"]
+    scale = size.sequences
     run([PY, "jobs/synth.py", "--layout", "sessions", "--out", str(fleet), "--sequences",
          str(6 * scale), "--frames", frames, "--seed", "1", *common])  # fmt: skip
     run([PY, "jobs/synth.py", "--layout", "kitti", "--out", str(kitti), "--sequences",
          str(4 * scale), "--frames", frames, "--path", "kitti", "--kitti-sequences",
          TRAIN_PATHS, "--seed", "2", *common])  # fmt: skip
     run([PY, "jobs/synth.py", "--layout", "kitti", "--out", str(test), "--sequences",
-         str(len(TEST_PATHS)), "--frames", str(100 * scale), "--path", "kitti",
+         str(len(TEST_PATHS)), "--frames", str(size.test_frames), "--path", "kitti",
          "--kitti-sequences", ",".join(TEST_PATHS), "--kitti-start", "200", "--seed", "3",
          *common])  # fmt: skip
     # The generator numbers its output sequences 00, 01, ...; name the test ones after the
@@ -123,20 +145,33 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--scale", type=int, default=1, help="multiplies frames and steps")
     p.add_argument("--keep-ray", action="store_true", help="leave the Ray head running")
+    p.add_argument("--quick", action="store_true", help="plumbing size (about 3 minutes)")
+    p.add_argument("--data", type=Path, default=DEMO_DATA, help="where the demo's data go")
+    p.add_argument("--ray-port", type=int, default=6379, help="GCS port of the local head")
+    p.add_argument("--dashboard-port", type=int, default=8265, help="Ray dashboard port")
+    p.add_argument("--agent-port", type=int, default=52365, help="Ray dashboard agent port")
     args = p.parse_args(argv)
+    data = args.data.resolve()
+    size = demo_size(args.scale, args.quick)
+    # The head's state (PID, addresses) where infra/local/ray_head.py finds it by default,
+    # unless the demo runs in a folder of its own (tests).
+    ray_state = RAY_STATE.parent if args.data == DEMO_DATA else data / "ray"
+    head_args = ["--state-dir", str(ray_state), "--port", str(args.ray_port),
+                 "--dashboard-port", str(args.dashboard_port),
+                 "--agent-port", str(args.agent_port)]  # fmt: skip
     started = time.monotonic()
     from pipeline import tracking
 
     tracking_uri = tracking.resolve_tracking_uri()
     tracking.init_store(tracking_uri)
-    DEMO_DATA.mkdir(parents=True, exist_ok=True)
+    data.mkdir(parents=True, exist_ok=True)
     # A fresh demo every time: the same data would otherwise resume the finished runs
     # (stable run names), which is what a user's resubmission should do, not a demo.
-    shutil.rmtree(DEMO_DATA / "runs", ignore_errors=True)
-    sources = synthesize(DEMO_DATA, args.scale)
-    fleet_shards, kitti_shards = DEMO_DATA / "fleet_shards", DEMO_DATA / "kitti_shards"
-    run([PY, RAY_HEAD, "start"])
-    head = json.loads(RAY_STATE.read_text())
+    shutil.rmtree(data / "runs", ignore_errors=True)
+    sources = synthesize(data, size)
+    fleet_shards, kitti_shards = data / "fleet_shards", data / "kitti_shards"
+    run([PY, RAY_HEAD, "start", *head_args])
+    head = json.loads((ray_state / RAY_STATE.name).read_text())
     try:
         dashboard = head["dashboard_url"]
         submit_ingest(dashboard, "sessions", sources["fleet"], fleet_shards, "session_0005",
@@ -144,21 +179,21 @@ def main(argv: list[str] | None = None) -> int:
         submit_ingest(dashboard, "kitti-odometry", sources["kitti"], kitti_shards, "03",
                       tracking_uri)  # fmt: skip
         cluster = {"RAY_ADDRESS": head["gcs_address"], "MLFLOW_TRACKING_URI": tracking_uri}
-        storage = str(DEMO_DATA / "runs")
+        storage = str(data / "runs")
         pretrain = run([PY, "jobs/pretrain.py", "--workers", "2", "--shards", str(fleet_shards),
-                        "--max-steps", str(300 * args.scale), "--storage", storage],
-                       env=cluster)  # fmt: skip
+                        "--max-steps", str(size.pretrain_steps), "--storage", storage,
+                        *size.extra], env=cluster)  # fmt: skip
         pretrain_run = last_run_id(pretrain)
         finetune = run([PY, "jobs/finetune.py", "--workers", "2", "--shards", str(kitti_shards),
-                        "--init-from", pretrain_run, "--max-steps", str(150 * args.scale),
-                        "--storage", storage], env=cluster)  # fmt: skip
+                        "--init-from", pretrain_run, "--max-steps", str(size.finetune_steps),
+                        "--storage", storage, *size.extra], env=cluster)  # fmt: skip
         finetune_run = last_run_id(finetune)
     finally:
         if not args.keep_ray:
-            run([PY, RAY_HEAD, "stop"])
+            run([PY, RAY_HEAD, "stop", "--state-dir", str(ray_state)])
     run([PY, "jobs/evaluate.py", "--run", finetune_run, "--kitti-odometry",
          str(sources["test"]), "--sequences", *TEST_PATHS, "--depth-crop", "none",
-         "--out", str(DEMO_DATA / "eval")], env={"MLFLOW_TRACKING_URI": tracking_uri})  # fmt: skip
+         "--out", str(data / "eval")], env={"MLFLOW_TRACKING_URI": tracking_uri})  # fmt: skip
     minutes = (time.monotonic() - started) / 60
     print(
         f"\ndemo finished in {minutes:.1f} min: pre-train run {pretrain_run}, fine-tune run "

@@ -208,7 +208,9 @@ def dashboard_command(uri: str) -> str:
     if root is not None:
         # Without it, artifacts of experiments created in the UI land in ./mlartifacts.
         parts += ["--artifacts-destination", str(root)]
-    parts += ["--host", DASHBOARD_HOST, "--port", str(DASHBOARD_PORT)]
+    # Two web workers, not mlflow's four: this is one person's dashboard, and four processes
+    # importing mlflow take a long while to start on a laptop already busy training.
+    parts += ["--host", DASHBOARD_HOST, "--port", str(DASHBOARD_PORT), "--workers", "2"]
     return shlex.join(parts)
 
 
