@@ -164,7 +164,7 @@ def test_dashboard_command_points_at_the_store(uri: str) -> None:
     command = tracking.dashboard_command(uri)
     assert " ui --backend-store-uri " + uri in command
     assert f"--artifacts-destination {tracking.artifact_root(uri)}" in command
-    assert command.endswith("--host 127.0.0.1 --port 5000")
+    assert command.endswith("--host 127.0.0.1 --port 5000 --workers 2")
     assert tracking.dashboard_command("http://h:5000") == "open http://h:5000 in a browser"
 
 
