@@ -101,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--quick", action="store_true")
     infer = sub.add_parser("infer", help="pose inference frames/s at 320x320 (paper preset)")
     infer.add_argument("--quick", action="store_true")
+    gpu = sub.add_parser("gpu", help="on a GPU machine: CUDA/NCCL check, paper step fp32/tf32/bf16")
+    gpu.add_argument("--quick", action="store_true")
     scale = sub.add_parser("scale", help="ingest of 100k+ frames: frames/s, flat memory")
     scale.add_argument("--frames", type=int, default=100_000)
     scale.add_argument("--quick", action="store_true")
@@ -109,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     learning.add_argument("--steps", type=int, default=None, help="steps of the main run")
     learning.add_argument("--arm-steps", type=int, default=None, help="steps per ablation arm")
     learning.add_argument("--sweep", action="store_true", help="add the augmentation sweep")
-    for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning, scale):
+    for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning, scale, gpu):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
@@ -143,6 +145,12 @@ def main(argv: list[str] | None = None) -> int:
 
         title = "Learning: the model against baselines, and the ablation (learning)"
         body = benchmark_learning(args.quick, args.steps, args.arm_steps, args.sweep)
+    elif args.name == "gpu":
+        from jobs.bench_gpu import benchmark_gpu
+
+        title, body = "GPU: CUDA/NCCL path and the paper step (gpu)", benchmark_gpu(args.quick)
+        if body is None:
+            return 1
     elif args.name == "scale":
         from jobs.bench_scale import benchmark_scale
 
