@@ -27,14 +27,13 @@ import torch
 import torch.distributed as dist
 
 from jobs.bench_loader import make_bench_shards, samples_per_second
-from pipeline.batch import Batch
+from jobs.bench_model import random_batch
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
 from pipeline.dataset import make_train_loader, shard_urls
 from pipeline.train_loop import train_step
 
 WARMUP, TIMED = 3, 10
-FX_NORMALISED, FY_NORMALISED = 0.58, 1.92  # KITTI-like intrinsics per unit image size
 
 
 def nccl_all_reduce() -> str:
@@ -67,14 +66,7 @@ def time_step(
     cfg = load_config(preset)
     model = build_sfm_model(cfg).to(device)
     optimizer = build_optimizer(cfg, model)
-    B, H, W = cfg.optim.batch_size, cfg.data.height, cfg.data.width
-    N = len(cfg.data.context_offsets)
-    K = torch.tensor([[FX_NORMALISED * W, 0, W / 2], [0, FY_NORMALISED * H, H / 2], [0, 0, 1.0]])
-    batch = Batch(
-        rgb_tgt=torch.rand(B, 3, H, W, device=device),
-        rgb_ctx=torch.rand(B, N, 3, H, W, device=device),
-        K=K.expand(B, 3, 3).contiguous().to(device),
-    )
+    batch = random_batch(cfg, device)
     generator = torch.Generator(device=device).manual_seed(0)
     bf16 = torch.autocast(device, dtype=torch.bfloat16)
     synchronize = torch.cuda.synchronize if device == "cuda" else (lambda: None)
