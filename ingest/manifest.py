@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 from ingest.schema import FATE_KEPT, FATE_REDUNDANT, FATE_REJECTED, MANIFEST_SCHEMA, SCHEMA_VERSION
 from ingest.session import SessionResult
-from ingest.shards import TMP_SUFFIX, resolve_root, safe_file_stem
+from ingest.shards import atomic_output, resolve_root, safe_file_stem
 
 SESSIONS_DIR = "_sessions"
 MANIFEST_FILE = "manifest.parquet"
@@ -36,9 +36,8 @@ def _write_atomic(root: str, relative: str, data: bytes) -> None:
     fs, base = resolve_root(root)
     final = f"{base}/{relative}"
     fs.create_dir(final.rsplit("/", 1)[0], recursive=True)
-    with fs.open_output_stream(final + TMP_SUFFIX) as stream:
+    with atomic_output(fs, final) as stream:
         stream.write(data)
-    fs.move(final + TMP_SUFFIX, final)
 
 
 def _read(root: str, relative: str) -> bytes | None:
@@ -133,13 +132,12 @@ def write_manifest_and_summary(
     if isinstance(records, Sequence):
         records = sorted(records, key=_order)
     fs, base = resolve_root(root)
-    final = f"{base}/{MANIFEST_FILE}"
     fs.create_dir(base, recursive=True)
     digest = hashlib.sha256()
     sessions: dict[str, _SessionTally] = {}
     shards: list[dict[str, Any]] = []
     last: tuple[str, int] | None = None
-    with fs.open_output_stream(final + TMP_SUFFIX) as stream:
+    with atomic_output(fs, f"{base}/{MANIFEST_FILE}") as stream:
         writer = pq.ParquetWriter(stream, MANIFEST_SCHEMA)
         for record in records:
             if last is not None and _order(record) <= last:
@@ -150,7 +148,6 @@ def write_manifest_and_summary(
             sessions.setdefault(record["session"], _SessionTally(record["split"])).add(record)
             shards.extend(dict(s, split=record["split"]) for s in record["shards"])
         writer.close()
-    fs.move(final + TMP_SUFFIX, final)
     per_session = {name: tally.summary() for name, tally in sessions.items()}
     splits = {
         split: sum(s["num_samples"] for s in shards if s["split"] == split)

@@ -21,6 +21,7 @@ Output goes through ``pyarrow.fs``, so the root may be a local path or a URI
 
 from __future__ import annotations
 
+import contextlib
 import re
 import tarfile
 from collections import OrderedDict
@@ -51,7 +52,7 @@ _AFTER_CHECKSUM = (
     + TAR_USER.encode().ljust(32, b"\0") * 2  # uname, gname
     + bytes(8 + 8 + 155 + 12)  # devmajor, devminor (empty but for devices), prefix, padding
 )
-_DIGEST_CACHE = 8  # recent member bytes whose sha256 is kept (a frame is in 3 samples)
+_DIGEST_CACHE = 8  # recent member bytes whose digest is kept (a frame is in 3 samples)
 
 _NAME_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
 
@@ -61,6 +62,16 @@ def resolve_root(root: str) -> tuple[pafs.FileSystem, str]:
     if "://" in root:
         return pafs.FileSystem.from_uri(root)
     return pafs.LocalFileSystem(), str(root)
+
+
+@contextlib.contextmanager
+def atomic_output(fs: pafs.FileSystem, path: str) -> Iterator[pafs.NativeFile]:
+    """An output stream whose file appears as ``path`` only once written without error: it is
+    written as ``path`` + ``TMP_SUFFIX`` and renamed when the stream closes."""
+    tmp = path + TMP_SUFFIX
+    with fs.open_output_stream(tmp) as stream:
+        yield stream
+    fs.move(tmp, path)
 
 
 def safe_file_stem(session: str) -> str:
@@ -187,10 +198,8 @@ def write_session_shards(
     digests = _MemberDigests()
     for part, chunk in enumerate(_chunks(samples, max_samples, max_bytes)):
         name = shard_name(split, session, part)
-        final, tmp = f"{base}/{name}", f"{base}/{name}{TMP_SUFFIX}"
-        with fs.open_output_stream(tmp) as stream:
+        with atomic_output(fs, f"{base}/{name}") as stream:
             num_bytes, digest = _write_tar(stream, chunk, digests)
-        fs.move(tmp, final)
         infos.append(
             ShardInfo(
                 name=name,
