@@ -16,8 +16,18 @@ from ingest.manifest import (
     save_session_record,
     write_manifest_and_summary,
 )
-from ingest.session import IngestOptions, ingest_session
+from ingest.records import SessionRef
+from ingest.session import IngestOptions, SessionResult, ingest_session
 from ingest.sources import list_sessions, plan_units, read_session
+
+
+def ingest_unit(unit: SessionRef, out: str, options: IngestOptions) -> SessionResult:
+    """Read, ingest and record one unit (a session or a chunk of one); its record, written
+    last, marks it complete. The job's Ray task and ``ingest_sequential`` both run this."""
+    frames = list(read_session(unit, jpeg_quality=options.jpeg_quality))
+    result = ingest_session(frames, source=unit.source, root=out, options=options, chunk=unit.chunk)
+    save_session_record(out, result)
+    return result
 
 
 def ingest_sequential(
@@ -27,10 +37,6 @@ def ingest_sequential(
     units = plan_units(list_sessions(source, input_root), options.chunk_frames)
     for unit in units:
         if load_session_record(out, unit.unit) is None:
-            frames = list(read_session(unit, jpeg_quality=options.jpeg_quality))
-            result = ingest_session(
-                frames, source=source, root=out, options=options, chunk=unit.chunk
-            )
-            save_session_record(out, result)
+            ingest_unit(unit, out, options)
     records = iter_records(out, [unit.unit for unit in units])
     return write_manifest_and_summary(out, records, {"source": source, **vars(options)})

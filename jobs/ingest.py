@@ -41,12 +41,12 @@ from ingest.manifest import (
     MANIFEST_FILE,
     iter_records,
     load_session_record,
-    save_session_record,
     write_manifest_and_summary,
 )
 from ingest.records import SessionRef
-from ingest.session import IngestOptions, ingest_session
-from ingest.sources import MIN_CHUNK_FRAMES, SOURCES, list_sessions, plan_units, read_session
+from ingest.run import ingest_unit
+from ingest.session import IngestOptions
+from ingest.sources import SOURCES, check_chunk_frames, list_sessions, plan_units
 
 DEFAULTS = IngestOptions()
 DEDUP_RULES = ("payload", "thumbnail")
@@ -55,12 +55,9 @@ TASK_RETRIES = 3
 
 
 def _ingest_one(ref: SessionRef, out: str, options: IngestOptions) -> int:
-    """Ray task body: read, ingest and record one unit (a session or a chunk of one); returns
-    its frame count. The record stays on disk (the driver merges from there, one at a time)."""
-    frames = list(read_session(ref, jpeg_quality=options.jpeg_quality))
-    result = ingest_session(frames, source=ref.source, root=out, options=options, chunk=ref.chunk)
-    save_session_record(out, result)
-    return len(result.rows)
+    """Ray task body: ``ingest_unit``; returns the unit's frame count. The record stays on disk
+    (the driver merges from there, one at a time)."""
+    return len(ingest_unit(ref, out, options).rows)
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -144,8 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-mlflow", action="store_true", help="log no mlflow run")
     p.add_argument("--experiment", default="ingest", help="mlflow experiment of the run")
     args = p.parse_args(argv)
-    if 0 < args.chunk_frames < MIN_CHUNK_FRAMES:
-        p.error(f"--chunk-frames must be 0 or at least {MIN_CHUNK_FRAMES}")
+    try:
+        check_chunk_frames(args.chunk_frames)
+    except ValueError as error:
+        p.error(str(error))
     tracking_uri = None
     if not args.no_mlflow:
         # Imported here, not at the top: Ray workers import this module to unpickle

@@ -96,6 +96,14 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
     return adapter(ref.source).read_session(ref, jpeg_quality=jpeg_quality)
 
 
+def check_chunk_frames(chunk_frames: int) -> None:
+    """Raise ``ValueError`` unless ``chunk_frames`` is 0 (off) or at least ``MIN_CHUNK_FRAMES``."""
+    if chunk_frames != 0 and chunk_frames < MIN_CHUNK_FRAMES:
+        raise ValueError(
+            f"chunk_frames must be 0 (off) or >= {MIN_CHUNK_FRAMES}, got {chunk_frames}"
+        )
+
+
 def chunk_session(ref: SessionRef, chunk_frames: int) -> list[SessionRef]:
     """``ref`` as balanced chunks of at most ``chunk_frames`` frames (``[ref]`` when it is no
     longer, when ``chunk_frames`` is 0, or when its adapter cannot count frames cheaply).
@@ -103,12 +111,9 @@ def chunk_session(ref: SessionRef, chunk_frames: int) -> list[SessionRef]:
     Raises:
         ValueError: ``chunk_frames`` between 1 and ``MIN_CHUNK_FRAMES - 1``.
     """
+    check_chunk_frames(chunk_frames)
     if chunk_frames == 0:
         return [ref]
-    if chunk_frames < MIN_CHUNK_FRAMES:
-        raise ValueError(
-            f"chunk_frames must be 0 (off) or >= {MIN_CHUNK_FRAMES}, got {chunk_frames}"
-        )
     count = adapter(ref.source).count_frames(ref)
     if count is None or count <= chunk_frames:
         return [ref]
@@ -129,6 +134,7 @@ __all__ = [
     "SourceAdapter",
     "SourceError",
     "adapter",
+    "check_chunk_frames",
     "chunk_session",
     "list_sessions",
     "plan_units",
