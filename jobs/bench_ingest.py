@@ -55,21 +55,21 @@ def _options(*, thumbnail_check: bool, resize: tuple[int, int] | None) -> Ingest
     )
 
 
-def _ingest_all(source: Path, out: Path, options: IngestOptions) -> float:
-    start = time.perf_counter()
-    for ref in list_sessions("sessions", source):
-        frames = list(read_session(ref, jpeg_quality=JPEG_QUALITY))
-        ingest_session(frames, source="sessions", root=str(out), options=options)
-    return time.perf_counter() - start
-
-
-def _kept_share(out: Path, source: Path, options: IngestOptions) -> float:
+def _ingest_all(source: Path, out: Path, options: IngestOptions) -> tuple[float, float]:
+    """Seconds to ingest every session of ``source`` into ``out``, and the share kept."""
     kept = total = 0
+    start = time.perf_counter()
     for ref in list_sessions("sessions", source):
         frames = list(read_session(ref, jpeg_quality=JPEG_QUALITY))
         result = ingest_session(frames, source="sessions", root=str(out), options=options)
         kept, total = kept + result.count("kept"), total + len(result.rows)
-    return kept / total
+    return time.perf_counter() - start, kept / total
+
+
+def _best_ingest(source: Path, out: Path, options: IngestOptions) -> tuple[float, float]:
+    """Best of ``REPEATS`` timings of ``_ingest_all`` (fresh outputs), and the share kept."""
+    runs = [_ingest_all(source, out / str(i), options) for i in range(REPEATS)]
+    return min(seconds for seconds, _ in runs), runs[0][1]
 
 
 def _opencv_loop(files: list[Path]) -> float:
@@ -124,14 +124,11 @@ def benchmark_ingest(quick: bool) -> str:
             return time.perf_counter() - start
 
         t_tar = _best(tar)
-        t_pass_payload = _best(lambda i: _ingest_all(root / "src", root / f"p{i}", payload))
-        t_pass_thumb = _best(lambda i: _ingest_all(root / "src", root / f"t{i}", thumb))
+        t_pass_payload, kept_payload = _best_ingest(root / "src", root / "p", payload)
+        t_pass_thumb, kept_thumb = _best_ingest(root / "src", root / "t", thumb)
         t_cv = _best(lambda i: _opencv_loop(files))
-        t_resize = _best(lambda i: _ingest_all(root / "src", root / f"r{i}", resize))
-        kept = {
-            "payload": _kept_share(root / "k1", root / "src", payload),
-            "thumbnail": _kept_share(root / "k2", root / "src", thumb),
-        }
+        t_resize, _ = _best_ingest(root / "src", root / "r", resize)
+        kept = {"payload": kept_payload, "thumbnail": kept_thumb}
 
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
         try:
