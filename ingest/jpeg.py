@@ -261,16 +261,15 @@ def jpeg_payload_size(data: bytes) -> int:
     Equal to ``inspect_jpeg(data).payload_bytes`` for every well-formed file (see below for
     the one exception), in a fraction of its time: the headers are walked to the first
     scan, and when that scan is the frame's only one it is not searched. A sequential
-    (non-progressive) frame codes each component in
-    exactly one scan (T.81 B.2.3), so a first scan that interleaves all of them is the
-    only scan, and in a file that ends in EOI its data runs to the EOI (entropy-coded data
-    cannot contain ``FF D9``: every 0xFF in it is stuffed or a restart marker). Camera and
-    libjpeg baseline files are all of this kind. Progressive or non-interleaved files, fill
-    bytes before EOI, multi-picture files (APP2 ``MPF``) and files that do not end in EOI take
-    the full walk. Two things only the full walk sees: vendor bytes after EOI that end in
-    ``FF D9`` themselves and are announced nowhere (counted here), and damage *inside* the
-    scan data of a single-scan file (``inspect_jpeg`` sees a stray marker there; only a
-    decoder sees flipped bits); adapters check external bytes with ``inspect_jpeg`` once.
+    (non-progressive) frame codes each component in exactly one scan (T.81 B.2.3), so a first
+    scan that interleaves all of them is the only scan, and in a file that ends in EOI its
+    data runs to the EOI (entropy-coded data cannot contain ``FF D9``: every 0xFF in it is
+    stuffed or a restart marker). Camera and libjpeg baseline files are all of this kind.
+    Progressive or non-interleaved files, fill bytes before EOI, multi-picture files (APP2
+    ``MPF``) and files that do not end in EOI take the full walk. Two things only the full
+    walk (``inspect_jpeg`` with ``search_scans``) sees: vendor bytes after EOI that end in
+    ``FF D9`` themselves and are announced nowhere (counted here), and a stray marker
+    *inside* the scan data of a single-scan file (flipped bits only a decoder sees).
 
     Raises:
         JpegError: empty, not a JPEG, truncated (no EOI at the end), or broken headers.
