@@ -112,13 +112,12 @@ def run_ingest(source: Path, out: Path) -> tuple[float, MemorySampler]:
                "--no-mlflow"]  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     started = time.perf_counter()
-    job = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    job = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     with MemorySampler(job.pid) as sampler:
-        stdout, stderr = job.communicate()
+        _, stderr = job.communicate()
     seconds = time.perf_counter() - started
     if job.returncode != 0:
         raise RuntimeError(f"ingest failed:\n{stderr.decode()[-3000:]}")
-    del stdout
     return seconds, sampler
 
 
