@@ -2,8 +2,17 @@
 
 from __future__ import annotations
 
+import socket
+
 import numpy as np
 import torch
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listened on a moment ago."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
 
 
 def make_K(

@@ -18,7 +18,6 @@ import os
 import shlex
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import free_port
 from mlflow.tracking import MlflowClient
 from PIL import Image
 
@@ -50,12 +50,6 @@ CHROMIUM_FLAGS = [
 PAGE_WAIT_MS = 20_000  # virtual time for the single-page app to fetch and render
 DOM_HEIGHT = 5000  # px: tall enough that every chart card of a run is in view
 MIN_COLOURS = 200  # a rendered page with charts or a picture; a blank or error page has few
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def _wait_for_http(url: str, timeout_s: float) -> None:
@@ -117,15 +111,15 @@ def test_the_dashboard_shows_the_demo_runs_charts_and_images(tmp_path: Path) -> 
     env["MLFLOW_TRACKING_URI"] = uri
     demo = subprocess.run(
         [sys.executable, "jobs/demo.py", "--quick", "--data", str(tmp_path / "demo"),
-         "--ray-port", str(_free_port()), "--dashboard-port", str(_free_port()),
-         "--agent-port", str(_free_port())],
+         "--ray-port", str(free_port()), "--dashboard-port", str(free_port()),
+         "--agent-port", str(free_port())],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=1500, check=False,
     )  # fmt: skip
     assert demo.returncode == 0, demo.stdout[-3000:] + demo.stderr[-3000:]
     # The demo's last line is the command that opens the dashboard: run exactly that.
     command = shlex.split(demo.stdout.strip().splitlines()[-1])
     assert command[1:3] == ["ui", "--backend-store-uri"] and uri in command, command
-    port = _free_port()
+    port = free_port()
     command[command.index("--port") + 1] = str(port)
     log = (tmp_path / "dashboard.log").open("w")
     server = subprocess.Popen(command, stdout=log, stderr=log, start_new_session=True)

@@ -9,7 +9,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,6 +18,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import webdataset as wds
+from helpers import free_port
 from mlflow.tracking import MlflowClient
 
 from ingest.synthetic import SynthConfig, write_dataset
@@ -148,7 +148,7 @@ def ray_head(tmp_path: Path):
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     script = [sys.executable, str(REPO / "infra" / "local" / "ray_head.py")]
     state = ["--state-dir", str(tmp_path / "ray-head")]
-    ports = [str(_free_port()) for _ in range(3)]
+    ports = [str(free_port()) for _ in range(3)]
     started = subprocess.run(
         [*script, "start", *state, "--cpus", "2", "--port", ports[0], "--dashboard-port",
          ports[1], "--agent-port", ports[2]],
@@ -160,12 +160,6 @@ def ray_head(tmp_path: Path):
         yield dict(env, RAY_ADDRESS=head["gcs_address"])
     finally:
         subprocess.run([*script, "stop", *state], env=env, capture_output=True, timeout=120)
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def test_killed_job_reruns_to_the_same_output(

@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import socket
 import time
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from helpers import free_port
 from mlflow.tracking import MlflowClient
 
 from pipeline import tracking
@@ -72,10 +72,7 @@ def test_init_store_creates_the_database_and_experiments_get_absolute_artifacts(
 
 
 def test_unreachable_server_fails_fast_naming_the_uri() -> None:
-    with socket.socket() as probe:  # a port nobody listens on once closed
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    server = f"http://127.0.0.1:{port}"
+    server = f"http://127.0.0.1:{free_port()}"  # nobody listens there
     expected = re.escape(f"tracking server at {server} is unreachable")
     start = time.monotonic()
     with pytest.raises(tracking.TrackingStoreUnreachableError, match=expected):
