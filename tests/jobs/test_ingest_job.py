@@ -165,8 +165,12 @@ def ray_head(tmp_path: Path):
 def test_killed_job_reruns_to_the_same_output(
     sessions_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, ray_head: dict
 ) -> None:
+    # Small chunks make many short units (66), so that the kill lands mid-run however fast a
+    # unit is: with one unit per session every record appeared within one poll of the first.
+    chunking = ("--chunk-frames", "6")
     reference = tmp_path / "reference"
-    assert run_in_process(monkeypatch, sessions_root, reference, "--no-mlflow") == 0
+    assert run_in_process(monkeypatch, sessions_root, reference, *chunking, "--no-mlflow") == 0
+    units = len(list(reference.glob("_sessions/*.json")))
 
     out = tmp_path / "out"
     command = [
@@ -180,6 +184,7 @@ def test_killed_job_reruns_to_the_same_output(
         str(out),
         "--shard-samples",
         "8",
+        *chunking,
         "--no-mlflow",
     ]
     job = subprocess.Popen(
@@ -192,10 +197,10 @@ def test_killed_job_reruns_to_the_same_output(
         time.sleep(0.05)
     job.send_signal(signal.SIGKILL)
     job.wait(timeout=30)
+    time.sleep(2)  # let Ray reap the dead driver's workers before counting what they finished
     completed = len(list(out.glob("_sessions/*.json")))
-    assert completed < 6, "the job finished before it could be killed"
+    assert 0 < completed < units, "the job was not killed mid-run"
     assert not (out / "manifest.parquet").exists()
-    time.sleep(2)  # let Ray reap the dead driver's workers
 
     rerun = subprocess.run(command, env=ray_head, capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr
