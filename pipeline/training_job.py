@@ -51,7 +51,7 @@ from pipeline.inference import (
     resolve_checkpoint,
 )
 from pipeline.progress import ProgressPrinter, start_board
-from pipeline.train_loop import JobSpec, fit, validation_available
+from pipeline.train_loop import CHECKPOINT_SCORE, JobSpec, fit, validation_available
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_STORAGE = REPO_ROOT / "data" / "runs"
@@ -269,17 +269,21 @@ def lineage_tags(run: dict[str, str], uri: str) -> dict[str, str]:
     }
 
 
+def best_checkpoint(result: Any) -> Any:
+    """The kept checkpoint of ``result`` with the lowest validation loss (None without any)."""
+    return min(
+        result.best_checkpoints,
+        key=lambda pair: pair[1].get(CHECKPOINT_SCORE, float("inf")),
+        default=(None, None),
+    )[0]
+
+
 def log_final(
     tracker: tracking.Tracker | tracking.NullTracker, result: Any, cfg: TrainConfig
 ) -> dict[str, str]:
     """Log the last and best checkpoints and the depth and pose models; returns their URIs."""
     logged: dict[str, str] = {}
-    best = min(
-        result.best_checkpoints,
-        key=lambda pair: pair[1].get("val_loss", float("inf")),
-        default=(None, None),
-    )[0]
-    for label, checkpoint in ((LAST, result.checkpoint), (BEST, best)):
+    for label, checkpoint in ((LAST, result.checkpoint), (BEST, best_checkpoint(result))):
         if checkpoint is None or (label == BEST and checkpoint.path == result.checkpoint.path):
             continue
         with checkpoint.as_directory() as directory:
@@ -462,6 +466,9 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         + (f", val_loss {metrics['val_loss']:.4f}" if "val_loss" in metrics else "")
     )
     print(f"checkpoint: {result.checkpoint.path if result.checkpoint else 'none'}")
+    best = best_checkpoint(result)
+    if best is not None:
+        print(f"best checkpoint: {best.path}")  # lowest validation loss
     if run_id is not None:
         print(f"mlflow: run {run_id}; models {', '.join(models.values())}")
         print(f"dashboard: {tracking.dashboard_command(uri)}", flush=True)

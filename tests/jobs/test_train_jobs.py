@@ -153,6 +153,11 @@ def test_pretrain_finetune_and_resubmission(data: dict[str, Path], tmp_path: Pat
     # Validation on the held-out session at every checkpoint, with the pose net's ATE.
     assert _steps(client, run_id, "val_loss") == [4, 8]
     assert np.isfinite(run.data.metrics["val_ate5_mean"])
+    # The job names the kept checkpoint of lowest validation loss.
+    val_loss = {m.step: m.value for m in client.get_metric_history(run_id, "val_loss")}
+    best = next(x for x in out.stdout.splitlines() if x.startswith("best checkpoint: "))
+    best_step = load_checkpoint(best.removeprefix("best checkpoint: "))["state"]["step"]
+    assert best_step == min(val_loss, key=val_loss.get)
     artifacts = _artifact_paths(client, run_id)
     assert {"checkpoint/last/checkpoint.pt", "config.json"} <= artifacts
     assert any(p.startswith("images/samples+step+4") for p in artifacts)
