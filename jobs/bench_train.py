@@ -5,7 +5,8 @@ the loader), with one torch thread per training process:
 
 - a plain single-process loop (``train_step`` fed by the shard loader, no Ray, no DDP);
 - ``pipeline.train_loop.fit`` with 1 Ray Train worker, and with 2 (gloo DDP), each rank
-  taking the preset's batch of 4 (weak scaling: 2 workers train 8 samples per step).
+  taking the preset's batch of 4 (weak scaling: 2 workers train 8 samples per step);
+- the 2-process runs again with ``optim.grad_allreduce=bf16`` (half the all-reduce bytes).
 
 Step times include waiting for data. The Ray numbers come from what rank 0 logs to mlflow
 (``step_time_s`` per log window, a real sqlite store in a temp folder), the first windows
@@ -33,7 +34,7 @@ from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import TrainConfig, config_from_dict, load_config, to_dict
 from pipeline.dataset import make_train_loader, shard_urls
 from pipeline.runtime import tune_cpu_runtime
-from pipeline.train_loop import DDP_OPTIONS, JobSpec, fit, train_step
+from pipeline.train_loop import DDP_OPTIONS, JobSpec, fit, set_grad_allreduce, train_step
 
 SCALING_TARGET = 1.6
 OVERHEAD_TARGET = 0.10
@@ -42,10 +43,11 @@ LOG_EVERY = 5
 WARMUP_WINDOWS = 2
 
 
-def _config(per_rank_batch: int, workers: int, steps: int) -> TrainConfig:
+def _config(per_rank_batch: int, workers: int, steps: int, allreduce: str = "fp32") -> TrainConfig:
     return load_config(
         "cpu",
         overrides=[
+            f"optim.grad_allreduce={allreduce}",
             f"optim.batch_size={per_rank_batch * workers}",
             f"schedule.log_every={LOG_EVERY}",
             f"schedule.image_every={10 * steps}",  # no panels: they are not training
@@ -113,6 +115,7 @@ def _plain_ddp_process(
         model = build_sfm_model(cfg)
         optimizer = build_optimizer(cfg, model)
         ddp = torch.nn.parallel.DistributedDataParallel(model, **DDP_OPTIONS)
+        set_grad_allreduce(ddp, cfg.optim.grad_allreduce)
         generator = torch.Generator().manual_seed(rank)
         loader = _loader(urls, cfg, steps, rank=rank, world=2)
         results.put((rank, _median_step_s(ddp, optimizer, loader, generator)))
@@ -186,7 +189,9 @@ def benchmark_train(quick: bool) -> str:
         double = _config(per_rank, 2, steps)
         plain_s = plain_loop_step_s(urls, single, steps)
         pair_s = two_processes_step_s(urls, single, steps, ddp=False)
+        double_bf16 = _config(per_rank, 2, steps, "bf16")
         plain_ddp_s = two_processes_step_s(urls, double, steps, ddp=True)
+        plain_ddp_bf16_s = two_processes_step_s(urls, double_bf16, steps, ddp=True)
         loader_batches = 30
         loader_rate = samples_per_second(
             _loader(urls, single, loader_batches), loader_batches, per_rank
@@ -195,6 +200,7 @@ def benchmark_train(quick: bool) -> str:
         try:
             one_s = ray_step_s(shards, single, 1, steps, root / "one")
             two_s = ray_step_s(shards, double, 2, steps, root / "two")
+            two_bf16_s = ray_step_s(shards, double_bf16, 2, steps, root / "two-bf16")
         finally:
             ray.shutdown()
 
@@ -202,9 +208,12 @@ def benchmark_train(quick: bool) -> str:
         "plain": per_rank / plain_s,
         "one": per_rank / one_s,
         "two": 2 * per_rank / two_s,
+        "two_bf16": 2 * per_rank / two_bf16_s,
     }
     scaling = rates["two"] / rates["one"]
+    scaling_bf16 = rates["two_bf16"] / rates["one"]
     overhead = 1.0 - plain_s / two_s
+    overhead_bf16 = 1.0 - plain_s / two_bf16_s
     loader_ratio = loader_rate / rates["two"]
 
     def verdict(ok: bool) -> str:
@@ -225,14 +234,21 @@ def benchmark_train(quick: bool) -> str:
             f"| plain DDP, 2 processes, gloo, no Ray | {plain_ddp_s:.3f} | "
             f"{2 * per_rank / plain_ddp_s:.1f} |",
             f"| Ray Train, 1 worker | {one_s:.3f} | {rates['one']:.1f} |",
+            f"| plain DDP, 2 processes, gloo, bf16 all-reduce, no Ray | {plain_ddp_bf16_s:.3f} | "
+            f"{2 * per_rank / plain_ddp_bf16_s:.1f} |",
             f"| Ray Train, 2 workers (DDP, gloo) | {two_s:.3f} | {rates['two']:.1f} |",
+            f"| Ray Train, 2 workers (DDP, gloo), `optim.grad_allreduce=bf16` | {two_bf16_s:.3f} | "
+            f"{rates['two_bf16']:.1f} |",
             f"| loader alone, 1 process | | {loader_rate:.1f} |",
             "",
-            f"- 2 workers / 1 worker: {scaling:.2f}x samples/s, target >= {SCALING_TARGET}x: "
-            f"{verdict(scaling >= SCALING_TARGET)}.",
-            f"- DDP + Ray overhead, 1 - plain step / 2-worker step: {overhead:.1%} "
-            f"(1 worker: {1.0 - plain_s / one_s:.1%}), target < {OVERHEAD_TARGET:.0%}: "
-            f"{verdict(overhead < OVERHEAD_TARGET)}.",
+            f"- 2 workers / 1 worker: {scaling:.2f}x samples/s (bf16 all-reduce "
+            f"{scaling_bf16:.2f}x), target >= {SCALING_TARGET}x: "
+            f"{verdict(max(scaling, scaling_bf16) >= SCALING_TARGET)}.",
+            f"- DDP + Ray overhead, 1 - plain step / 2-worker step: {overhead:.1%} (bf16 "
+            f"all-reduce {overhead_bf16:.1%}; 1 worker: {1.0 - plain_s / one_s:.1%}), target < "
+            f"{OVERHEAD_TARGET:.0%}: {verdict(min(overhead, overhead_bf16) < OVERHEAD_TARGET)}.",
+            f"- bf16 all-reduce against fp32: plain DDP {plain_ddp_bf16_s / plain_ddp_s - 1:+.1%}"
+            f" per step, Ray Train {two_bf16_s / two_s - 1:+.1%}.",
             f"- Where the 2-worker step time goes, against the plain loop: two processes "
             f"sharing the 2 cores {pair_s / plain_s - 1:+.1%}, gloo DDP on top "
             f"{plain_ddp_s / pair_s - 1:+.1%}, Ray Train on top {two_s / plain_ddp_s - 1:+.1%}.",

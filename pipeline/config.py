@@ -99,6 +99,8 @@ class OptimConfig:
     lr_step_epochs: int = 80  # StepLR: halve every 80 epochs
     lr_gamma: float = 0.5
     weight_decay: float = 0.0  # the paper uses none
+    # dtype of the DDP gradient all-reduce: "fp32", or "bf16"/"fp16" for half the bytes
+    grad_allreduce: Literal["fp32", "bf16", "fp16"] = "fp32"
 
 
 @dataclass(**_FROZEN)

@@ -45,6 +45,43 @@ COLLECTIVE_TIMEOUT_S = 300
 # Gradients live in DDP's communication buckets (no copy in and out per step), and the graph
 # is the same every step (static), which lets DDP skip its per-step unused-parameter search.
 DDP_OPTIONS = {"gradient_as_bucket_view": True, "static_graph": True}
+# ``optim.grad_allreduce``: the dtype gradients travel in. bf16 keeps fp32's exponent range
+# (fp16 flushes gradients below 6e-8 to zero, and photometric gradients get that small).
+GRAD_ALLREDUCE_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def _half_allreduce_hook(dtype: torch.dtype):
+    """A DDP comm hook: each bucket cast to ``dtype``, divided by the world size, summed over
+    ranks and cast back into the fp32 bucket. (torch's own bf16 hook refuses gloo.)"""
+
+    # No return annotation: DDP compares it with the class itself, and this module's
+    # ``from __future__ import annotations`` would turn it into a string.
+    def hook(process_group, bucket):  # -> torch.futures.Future[torch.Tensor]
+        group = process_group if process_group is not None else torch.distributed.group.WORLD
+        buffer = bucket.buffer()
+        compressed = buffer.to(dtype).div_(group.size())
+        summed = torch.distributed.all_reduce(compressed, group=group, async_op=True)
+
+        def decompress(future: torch.futures.Future) -> torch.Tensor:
+            return buffer.copy_(future.value()[0])
+
+        return summed.get_future().then(decompress)
+
+    return hook
+
+
+def set_grad_allreduce(model: torch.nn.Module, dtype_name: str) -> bool:
+    """Make a DDP ``model`` all-reduce its gradients in ``dtype_name`` ("fp32": as they are).
+
+    Half the bytes per all-reduce; the optimiser still steps on fp32 gradients (cast back
+    after the sum). Returns whether a hook was registered (never for an unwrapped model: one
+    worker has nothing to all-reduce).
+    """
+    dtype = GRAD_ALLREDUCE_DTYPES.get(dtype_name)
+    if dtype is None or not isinstance(model, torch.nn.parallel.DistributedDataParallel):
+        return False
+    model.register_comm_hook(state=None, hook=_half_allreduce_hook(dtype))
+    return True
 
 
 def train_step(
@@ -167,6 +204,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
     elif job.init_from:
         load_weights(model, load_checkpoint(job.init_from))
     ddp = ray.train.torch.prepare_model(model, parallel_strategy_kwargs=DDP_OPTIONS)
+    set_grad_allreduce(ddp, cfg.optim.grad_allreduce)
 
     urls, num_samples = shard_urls(job.shards, "train")
     steps_per_epoch = batches_per_epoch(num_samples, world_size=world, batch_size=per_rank)

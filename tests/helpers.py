@@ -167,3 +167,27 @@ def tiny_checkpoint(folder, overrides=()):
         cfg=cfg,
     )
     return folder
+
+
+def gloo_rank_gradients(rank: int, world: int, port: int, allreduce: str, results) -> None:
+    """One DDP backward of a 1-weight linear model on ``world`` gloo ranks (spawned processes).
+
+    Rank r's loss makes its local gradient ``1 + r + 1/3`` for every weight; puts ``(rank,
+    gradient after DDP, whether a compression hook was registered)`` on ``results``.
+    """
+    import os
+
+    from pipeline.train_loop import set_grad_allreduce
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
+    try:
+        model = torch.nn.Linear(8, 1, bias=False)
+        ddp = torch.nn.parallel.DistributedDataParallel(model)
+        hooked = set_grad_allreduce(ddp, allreduce)
+        ddp(torch.full((1, 8), 1.0 + rank + 1.0 / 3.0)).sum().backward()
+        # A list, not a tensor: a tensor would travel as a shared-memory handle that dies with
+        # this process before the parent has read it.
+        results.put((rank, model.weight.grad.tolist(), hooked))
+    finally:
+        torch.distributed.destroy_process_group()
