@@ -3,9 +3,10 @@
     python infra/local/ray_head.py start [--cpus 2] [--port 6379] [--dashboard-port 8265]
                                          [--agent-port 52365]
     python infra/local/ray_head.py status
-    python infra/local/ray_head.py stop
+    python infra/local/ray_head.py stop [--keep-temp]
 
-``start`` runs ``ray start --head --block`` in the background with
+``start`` runs ``ray start --head --block`` in the background (its sessions, sockets and logs
+under ``/tmp/twostream-ray-<uid>-<port>``) with
 ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (otherwise Ray binds to the machine's network address;
 ECOSYSTEM #20), waits until the dashboard's Jobs API answers (with the auth token Ray 2.61
 creates in ``~/.ray/auth_token``; ECOSYSTEM #19) and so does the head node's dashboard agent,
@@ -14,7 +15,8 @@ between fails with "No available agent"; a port another Ray's agent holds keeps 
 starting at all), and records the PID and addresses in
 ``<state dir>/ray-head.json``. It is idempotent: a healthy head it started before is reused.
 ``stop`` sends SIGTERM to that one process only, which drains and stops the processes it
-started (never ``ray stop``, which would kill every Ray of the user), and waits for it.
+started (never ``ray stop``, which would kill every Ray of the user), waits for it, and then
+removes the head's temp folder (``--keep-temp`` keeps its logs).
 
 Then: ``RAY_ADDRESS=<gcs address>`` for ``ray.init`` (the training jobs), and
 ``ray job submit --address <dashboard url>`` for jobs. ``status`` prints both.
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -109,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dashboard-port", type=int, default=8265)
     p.add_argument("--agent-port", type=int, default=52365, help="the dashboard agent's HTTP")
     p.add_argument("--state-dir", type=Path, default=DEFAULT_STATE_DIR)
+    p.add_argument("--keep-temp", action="store_true", help="stop: keep the head's temp folder")
     args = p.parse_args(argv)
     if args.action == "start":
         try:
@@ -117,8 +121,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"ray_head: {error}", file=sys.stderr)
             return 1
     elif args.action == "stop":
+        state = service.read_state(args.state_dir, NAME)
         # The process alone: ray start --block drains and stops what it started.
         stopped = service.stop(args.state_dir, NAME, marker=MARKER)
+        if stopped and state and state.get("temp_dir") and not args.keep_temp:
+            # Only once the head is gone: its processes write there until they exit.
+            shutil.rmtree(state["temp_dir"], ignore_errors=True)
         print("ray head stopped" if stopped else "no ray head started from here")
     else:
         return service.print_status(args.state_dir, NAME, healthy)

@@ -80,4 +80,5 @@ def test_start_submit_ingest_and_stop(tmp_path: Path) -> None:
     assert stopped.returncode == 0 and "stopped" in stopped.stdout
     assert not (state / "ray-head.json").exists()
     assert _cluster_processes(head["temp_dir"]) == []
+    assert not Path(head["temp_dir"]).exists()  # its sessions and logs went with it
     assert _head(state, "stop").returncode == 0  # stopping twice is harmless
