@@ -44,6 +44,8 @@ import subprocess
 import time
 from dataclasses import dataclass
 
+from pipeline.job_output import job_result
+
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
 RAY = str(Path(sys.executable).with_name("ray"))  # the CLI of the Ray this Python has
@@ -132,11 +134,11 @@ def submit_ingest(
 
 
 def last_run_id(output: str) -> str:
-    """The run id a training job printed (``mlflow: run <id>; models ...``)."""
-    for line in reversed(output.splitlines()):
-        if line.startswith("mlflow: run "):
-            return line.split()[2].rstrip(";")
-    raise SystemExit("demo: the training job printed no mlflow run id")
+    """The run id a training job printed."""
+    run_id = job_result(output).get("run_id")
+    if run_id is None:
+        raise SystemExit("demo: the training job printed no mlflow run id")
+    return run_id
 
 
 def main(argv: list[str] | None = None) -> int:

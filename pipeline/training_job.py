@@ -50,6 +50,7 @@ from pipeline.inference import (
     CheckpointSource,
     resolve_checkpoint,
 )
+from pipeline.job_output import RESULT_BEST, RESULT_CHECKPOINT, RESULT_RUN
 from pipeline.progress import ProgressPrinter, start_board
 from pipeline.train_loop import CHECKPOINT_SCORE, JobSpec, fit, validation_available
 
@@ -465,12 +466,12 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         f"{stage}: done at step {metrics.get('step')}; loss {metrics.get('loss', float('nan')):.4f}"
         + (f", val_loss {metrics['val_loss']:.4f}" if "val_loss" in metrics else "")
     )
-    print(f"checkpoint: {result.checkpoint.path if result.checkpoint else 'none'}")
+    print(f"{RESULT_CHECKPOINT}{result.checkpoint.path if result.checkpoint else 'none'}")
     best = best_checkpoint(result)
     if best is not None:
-        print(f"best checkpoint: {best.path}")  # lowest validation loss
+        print(f"{RESULT_BEST}{best.path}")  # lowest validation loss
     if run_id is not None:
-        print(f"mlflow: run {run_id}; models {', '.join(models.values())}")
+        print(f"{RESULT_RUN}{run_id}; models {', '.join(models.values())}")
         print(f"dashboard: {tracking.dashboard_command(uri)}", flush=True)
     return 0
 

@@ -35,6 +35,7 @@ from ingest.synthetic import SynthConfig, write_dataset
 from pipeline import tracking
 from pipeline.checkpoint import load_checkpoint
 from pipeline.config import load_config
+from pipeline.job_output import job_result
 from pipeline.progress import start_board
 from pipeline.train_loop import JobSpec, fit
 from pipeline.training_job import JobError, check_cluster
@@ -155,8 +156,9 @@ def test_pretrain_finetune_and_resubmission(data: dict[str, Path], tmp_path: Pat
     assert np.isfinite(run.data.metrics["val_ate5_mean"])
     # The job names the kept checkpoint of lowest validation loss.
     val_loss = {m.step: m.value for m in client.get_metric_history(run_id, "val_loss")}
-    best = next(x for x in out.stdout.splitlines() if x.startswith("best checkpoint: "))
-    best_step = load_checkpoint(best.removeprefix("best checkpoint: "))["state"]["step"]
+    printed = job_result(out.stdout)
+    assert printed["run_id"] == run_id
+    best_step = load_checkpoint(printed["best_checkpoint"])["state"]["step"]
     assert best_step == min(val_loss, key=val_loss.get)
     artifacts = _artifact_paths(client, run_id)
     assert {"checkpoint/last/checkpoint.pt", "config.json"} <= artifacts

@@ -18,6 +18,7 @@ from ingest.session import IngestOptions
 from ingest.synthetic import SynthConfig, write_dataset
 from pipeline import tracking
 from pipeline.config import load_config
+from pipeline.job_output import RESULT_BEST, RESULT_CHECKPOINT, RESULT_RUN, job_result
 from pipeline.training_job import (
     JobError,
     build_parser,
@@ -180,3 +181,21 @@ def test_the_ingest_run_of_a_dataset_is_found_by_its_digest(tmp_path: Path) -> N
     tracker.end()
     assert tracking.find_ingest_run(uri, "abc") == run_id
     assert tracking.find_ingest_run(uri, "missing") is None
+
+
+def test_job_result_reads_the_lines_a_job_prints() -> None:
+    stdout = "\n".join(
+        [
+            "pretrain: done at step 8; loss 0.1000",
+            f"{RESULT_CHECKPOINT}/runs/a/checkpoint_2",
+            f"{RESULT_BEST}/runs/a/checkpoint_1",
+            f"{RESULT_RUN}0123abcd; models runs:/0123abcd/depth_model",
+            "dashboard: mlflow ui ...",
+        ]
+    )
+    assert job_result(stdout) == {
+        "checkpoint": "/runs/a/checkpoint_2",
+        "best_checkpoint": "/runs/a/checkpoint_1",
+        "run_id": "0123abcd",
+    }
+    assert job_result("no mlflow\ncheckpoint: none") == {"checkpoint": "none"}
