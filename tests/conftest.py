@@ -13,13 +13,15 @@ import torch
 # and conftest is imported before any test module (ECOSYSTEM #20).
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
-# One temp folder for the whole session, removed at its end: what the tests and every process
-# they start leave in the temp dir (multiprocessing's pymp-* folders of killed loader workers,
-# mlflow's db_init_lock files, in-process Ray's sessions, pytest's tmp_path) would otherwise
-# pile up in /tmp. Short, because Ray's Unix socket paths under it must stay < 108 characters.
+# The processes the tests start (Ray's raylet and workers, job subprocesses and their
+# loader processes) get one temp folder for the session, removed at its end: what they leave there
+# (pymp-* folders of killed workers, Ray sessions and logs) would otherwise pile up in /tmp.
+# This process keeps the system temp dir: multiprocessing removes its own pymp-* folder there
+# at exit, after pytest_sessionfinish. Short, because Ray's Unix socket paths under it must
+# stay below 108 characters.
+tempfile.tempdir = tempfile.gettempdir()
 SESSION_TMP = tempfile.mkdtemp(prefix="tst-")
 os.environ["TMPDIR"] = SESSION_TMP
-tempfile.tempdir = None  # forget the cached /tmp
 
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
