@@ -1,20 +1,23 @@
 """Does it learn? The two-stream model against honest baselines, and the paper's ablation.
 
-    python jobs/benchmark.py learning [--quick] [--steps N] [--arm-steps N] [--sweep]
+    python jobs/benchmark.py learning [--quick] [--steps N] [--arm-steps N] [--sweep-steps N]
 
 Data (generated, nothing downloaded): KITTI-layout synthetic sequences, each its own world,
-whose camera paths follow real KITTI trajectories: training worlds on the paths of KITTI
-00/02/05/08, held-out test worlds on 09 and 10 (different worlds, different paths). Every run
+whose camera paths follow real KITTI trajectories: training worlds on 120-frame pieces of the
+paths of KITTI 00/02/05/08, held-out test worlds on the first 1200 frames of 09 and of 10 (all of
+10, three quarters of 09; the paper tests on 09 and 10 whole: long sequences make the 100-800 m
+drift segments exist and hold the turns as well as the straights). Every run
 trains with ``jobs/pretrain.py --workers 2`` (Ray Train, DDP, the ``cpu`` preset unless
 overridden), logged to mlflow like any job (validation on a held-out training world at every
 tenth of the run: the learning curves), and is scored by the evaluation code of
 ``jobs/evaluate.py --run`` on the test sequences and on two training sequences.
 
 Budgets, in steps (the wall time is printed with them): the main run (the paper's model)
-``--steps``; the ablation (the paper's Table 4: two-stream and RGB-only pose nets, each with
-and without the noise-patch augmentation, train and test side by side) ``--arm-steps`` for
-every arm alike; ``--sweep`` adds the paper's augmentation sweep (coverage 10-80 %, patch
-sizes) at a third of the arm budget.
+``--steps``, scored at its last checkpoint and at its checkpoint of lowest validation loss (the
+job's "best", chosen without labels); the ablation (the paper's Table 4: two-stream and RGB-only
+pose nets, each with and without the noise-patch augmentation, train and test side by side)
+``--arm-steps`` for every arm alike (0 leaves it out); ``--sweep-steps`` runs the paper's
+augmentation sweep (coverage 10-80 %, patch sizes) on that, reduced, budget (0: no sweep).
 
 Baselines, scored by the same code: zero motion; a constant straight-ahead step (strong under
 the per-snippet scale alignment of snippet ATE); a constant depth (median scaled).
@@ -46,6 +49,7 @@ from jobs.evaluate_model import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline import tracking
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
 from pipeline.inference import load_model
+from pipeline.job_output import job_result
 from pipeline.metrics import depth_errors, format_metric
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,7 +57,9 @@ CURVES_PNG = REPO / "docs" / "learning_curves.png"
 EXPERIMENT = "learning-benchmark"
 CURVE_POINTS = 10  # validations (checkpoints) per run
 TRAIN_PATHS, TEST_PATHS = ("00", "02", "05", "08"), ("09", "10")
-SIZE = 128
+TEST_FRAMES = 1200  # KITTI 10 has 1201 frames, 09 has 1591
+TRAIN_WORLDS = 12
+SIZE = 128  # rendered and trained at SIZE x SIZE, the `cpu` preset's network input
 STRAIGHT_STEP = np.diag([1.0, 1.0, 1.0, 1.0])
 STRAIGHT_STEP[2, 3] = -1.0  # T_{t+1}_t of driving forward along +z: points move towards -z
 ARMS = {
@@ -72,22 +78,21 @@ SWEEP = {
 
 
 def make_data(root: Path, quick: bool) -> dict[str, Path]:
-    frames, worlds = (60, 4) if quick else (120, 12)
+    frames, worlds, test_frames = (60, 4, 100) if quick else (120, TRAIN_WORLDS, TEST_FRAMES)
     train_src, test_src = root / "train_src", root / "test_src"
-    for out, paths, count, seed, start in (
-        (train_src, TRAIN_PATHS, worlds, 11, 0),
-        (test_src, TEST_PATHS, len(TEST_PATHS), 12, 300),
+    for out, paths, count, seed, length in (
+        (train_src, TRAIN_PATHS, worlds, 11, frames),
+        (test_src, TEST_PATHS, len(TEST_PATHS), 12, test_frames),
     ):
         write_dataset(
             SynthConfig(
                 num_sequences=count,
-                num_frames=frames,
+                num_frames=length,
                 width=SIZE,
                 height=SIZE,
                 seed=seed,
                 path="kitti",
                 kitti_sequences=paths,
-                kitti_start=start,
             ),
             "kitti",
             out,
@@ -104,7 +109,8 @@ class ArmRun:
     name: str
     steps: int
     minutes: float
-    checkpoint: str
+    checkpoint: str  # the last
+    best_checkpoint: str  # lowest validation loss (the last when no other was lower)
     run_id: str
 
 
@@ -124,10 +130,12 @@ def train_arm(name: str, overrides: list[str], data: dict[str, Path], steps: int
         raise RuntimeError(f"arm {name!r} failed:\n{result.stderr[-3000:]}")
     minutes = (time.monotonic() - started) / 60
     print(f"  {name}: {steps} steps in {minutes:.1f} min", file=sys.stderr, flush=True)
-    lines = result.stdout.splitlines()
-    checkpoint = next(x for x in lines if x.startswith("checkpoint: ")).removeprefix("checkpoint: ")
-    run_id = next(x for x in lines if x.startswith("mlflow: run ")).split()[2].rstrip(";")
-    return ArmRun(name, steps, minutes, checkpoint, run_id)
+    printed = job_result(result.stdout)
+    if "checkpoint" not in printed or "run_id" not in printed:
+        raise RuntimeError(f"arm {name!r}: no checkpoint or run id in:\n{result.stdout[-2000:]}")
+    checkpoint = printed["checkpoint"]
+    best = printed.get("best_checkpoint", checkpoint)
+    return ArmRun(name, steps, minutes, checkpoint, best, printed["run_id"])
 
 
 def _slug(name: str) -> str:
@@ -218,6 +226,19 @@ def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
     figure.savefig(path)
 
 
+def _pose_verdict(label: str, model: dict[str, float], straight: dict[str, float],
+                  zero: dict[str, float]) -> str:  # fmt: skip
+    """One sentence: does the model beat both motion baselines on test 5-frame ATE?"""
+    beats = model["ate5_mean"] < min(straight["ate5_mean"], zero["ate5_mean"])
+    return (
+        f"- Pose, {label}: {'beats' if beats else 'does NOT beat'} both motion baselines on "
+        f"test 5-frame ATE ({_cell(model, 'ate5_mean', 4)} m vs straight-ahead "
+        f"{_cell(straight, 'ate5_mean', 4)} m, zero motion {_cell(zero, 'ate5_mean', 4)} m; "
+        f"{model['ate5_mean'] / straight['ate5_mean']:.2f}x the straight-ahead error; r_rel "
+        f"{_cell(model, 'r_rel_snippet', 1)} vs {_cell(straight, 'r_rel_snippet', 1)} deg/100 m)."
+    )
+
+
 def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] | None) -> str:
     train_ate = _cell(train, "ate5_mean", 4) if train is not None else "-"
     train_depth = _cell(train, "depth_abs_rel") if train is not None else "-"
@@ -237,9 +258,11 @@ HEADER = [
 ]
 
 
-def benchmark_learning(quick: bool, steps: int | None, arm_steps: int | None, sweep: bool) -> str:
+def benchmark_learning(
+    quick: bool, steps: int | None, arm_steps: int | None, sweep_steps: int = 0
+) -> str:
     main_steps = steps or (150 if quick else 6000)
-    arm_steps = arm_steps or (150 if quick else 2000)
+    arm_steps = (150 if quick else 2000) if arm_steps is None else arm_steps
     started = time.monotonic()
     uri = tracking.resolve_tracking_uri(None)
     tracking.init_store(uri)
@@ -248,56 +271,69 @@ def benchmark_learning(quick: bool, steps: int | None, arm_steps: int | None, sw
         root = Path(tmp)
         data = make_data(root, quick)
 
+        def scores(checkpoint: str) -> tuple[dict, dict]:
+            test = score_model(checkpoint, data["test"])
+            return test, score_model(checkpoint, data["train"], train_names)
+
         def run(name: str, overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
             arm = train_arm(name, overrides, data, budget, root, uri)
-            test = score_model(arm.checkpoint, data["test"])
-            train = score_model(arm.checkpoint, data["train"], train_names)
-            return arm, test, train
+            return (arm, *scores(arm.checkpoint))
 
-        main = run("two-stream + patches (paper)", ARMS["two-stream + patches (paper)"],
-                   main_steps)  # fmt: skip
-        ablation = [run(name, overrides, arm_steps) for name, overrides in ARMS.items()]
-        swept = [run(n, o, max(arm_steps // 3, 1)) for n, o in SWEEP.items()] if sweep else []
+        paper = "two-stream + patches (paper)"
+        main = run(paper, ARMS[paper], main_steps)
+        main_best = main if main[0].best_checkpoint == main[0].checkpoint else (
+            main[0], *scores(main[0].best_checkpoint))  # fmt: skip
+        ablation = [run(n, o, arm_steps) for n, o in ARMS.items()] if arm_steps > 0 else []
+        swept = [run(n, o, sweep_steps) for n, o in SWEEP.items()] if sweep_steps > 0 else []
         baselines = score_baselines(data["test"])
         train_baselines = score_baselines(data["train"], train_names)
     minutes = (time.monotonic() - started) / 60
     runs = [main[0]] + [r[0] for r in ablation + swept]
 
+    test_frames = TEST_FRAMES if not quick else 100
     lines = [
-        f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min), ablation arms "
-        f"{arm_steps} steps each"
-        + (f", sweep arms {max(arm_steps // 3, 1)} steps each" if sweep else "")
-        + f"; `cpu` preset (lr 2e-3, smoothness 1e-3), 2 Ray Train workers, batch 4, "
+        f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min)"
+        + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
+        + (f", sweep arms {sweep_steps} steps each" if swept else "")
+        + f"; `cpu` preset (lr 2e-3, smoothness 1e-3), {TRAIN_WORLDS if not quick else 4} "
+        "training worlds, 2 Ray Train workers, batch 4, "
         f"{SIZE}x{SIZE}; {minutes:.0f} min in all on this machine"
         + (" (`--quick`: a plumbing check, not the proof)" if quick else "")
-        + ". Test: 2 held-out worlds on KITTI 09/10 paths; train: 2 training worlds (00/02 "
-        "paths). Snippet ATE per the SfMLearner protocol (per-snippet least-squares scale).",
+        + f". Test: 2 held-out worlds on the first {test_frames} frames of the KITTI 09 and 10 "
+        "paths; train: 2 of the training worlds (120 frames of the 00/02 paths). Snippet ATE "
+        "per the SfMLearner protocol (per-snippet least-squares scale); t_rel/r_rel over "
+        "100-800 m segments after the iterative snippet scaling.",
         "",
         "### The learned model against the baselines",
         "",
         *HEADER,
-        _row(f"**{main[0].name}**", str(main_steps), main[1], main[2]),
+        _row(f"**{main[0].name}**, last", str(main_steps), main[1], main[2]),
     ]
+    if main_best is not main:
+        lines.append(
+            _row(f"{main[0].name}, best val loss", f"<={main_steps}", main_best[1], main_best[2])
+        )
     for name, metrics in baselines.items():
         lines.append(_row(f"baseline: {name}", "-", metrics, train_baselines[name]))
-    lines += ["", "### Ablation (the paper's Table 4), same budget per arm", "", *HEADER]
-    lines += [_row(arm.name, str(arm.steps), test, train) for arm, test, train in ablation]
+    if ablation:
+        lines += ["", "### Ablation (the paper's Table 4), same budget per arm", "", *HEADER]
+        lines += [_row(arm.name, str(arm.steps), test, train) for arm, test, train in ablation]
     if swept:
         lines += ["", "### Augmentation sweep (reduced budget)", "", *HEADER]
         lines += [_row(arm.name, str(arm.steps), test, train) for arm, test, train in swept]
 
-    paper, straight, zero = main[1], baselines["constant straight-ahead"], baselines["zero motion"]
-    beats = paper["ate5_mean"] < min(straight["ate5_mean"], zero["ate5_mean"])
-    depth_beats = paper.get("depth_abs_rel", math.inf) < baselines["constant depth"].get(
+    straight, zero = baselines["constant straight-ahead"], baselines["zero motion"]
+    verdicts = [("last checkpoint", main[1])]
+    if main_best is not main:
+        verdicts.append(("best-validation-loss checkpoint", main_best[1]))
+    lines.append("")
+    for label, scores_ in verdicts:
+        lines.append(_pose_verdict(label, scores_, straight, zero))
+    depth_beats = main[1].get("depth_abs_rel", math.inf) < baselines["constant depth"].get(
         "depth_abs_rel", -math.inf)  # fmt: skip
     lines += [
-        "",
-        f"- Pose: the paper's model {'beats' if beats else 'does NOT beat'} both motion "
-        f"baselines on test 5-frame ATE ({_cell(paper, 'ate5_mean', 4)} m vs straight-ahead "
-        f"{_cell(straight, 'ate5_mean', 4)} m, zero motion {_cell(zero, 'ate5_mean', 4)} m; "
-        f"{paper['ate5_mean'] / straight['ate5_mean']:.2f}x the straight-ahead error).",
-        f"- Depth: {'beats' if depth_beats else 'does NOT beat'} the constant-depth baseline "
-        f"(abs rel {_cell(paper, 'depth_abs_rel')} vs "
+        f"- Depth (last checkpoint): {'beats' if depth_beats else 'does NOT beat'} the "
+        f"constant-depth baseline (abs rel {_cell(main[1], 'depth_abs_rel')} vs "
         f"{_cell(baselines['constant depth'], 'depth_abs_rel')}).",
         f"- Learning curves (validation on a held-out training world, every tenth of each "
         f"run): `docs/{CURVES_PNG.name}`, and the runs themselves in mlflow experiment "

@@ -109,8 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     learning = sub.add_parser("learning", help="learned model vs baselines, the paper's ablation")
     learning.add_argument("--quick", action="store_true", help="a plumbing check (minutes)")
     learning.add_argument("--steps", type=int, default=None, help="steps of the main run")
-    learning.add_argument("--arm-steps", type=int, default=None, help="steps per ablation arm")
-    learning.add_argument("--sweep", action="store_true", help="add the augmentation sweep")
+    learning.add_argument(
+        "--arm-steps", type=int, default=None, help="steps per ablation arm (0: no ablation)"
+    )
+    learning.add_argument(
+        "--sweep-steps", type=int, default=0, help="steps per augmentation-sweep arm (0: no sweep)"
+    )
     for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning, scale, gpu):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
@@ -144,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_learning import benchmark_learning
 
         title = "Learning: the model against baselines, and the ablation (learning)"
-        body = benchmark_learning(args.quick, args.steps, args.arm_steps, args.sweep)
+        body = benchmark_learning(args.quick, args.steps, args.arm_steps, args.sweep_steps)
     elif args.name == "gpu":
         from jobs.bench_gpu import benchmark_gpu
 
