@@ -77,12 +77,23 @@ SWEEP = {
 }
 
 
+@dataclass(frozen=True)
+class DataSize:
+    train_frames: int  # per training world
+    train_worlds: int
+    test_frames: int  # per test world
+
+
+def data_size(quick: bool) -> DataSize:
+    return DataSize(60, 4, 100) if quick else DataSize(120, TRAIN_WORLDS, TEST_FRAMES)
+
+
 def make_data(root: Path, quick: bool) -> dict[str, Path]:
-    frames, worlds, test_frames = (60, 4, 100) if quick else (120, TRAIN_WORLDS, TEST_FRAMES)
+    size = data_size(quick)
     train_src, test_src = root / "train_src", root / "test_src"
     for out, paths, count, seed, length in (
-        (train_src, TRAIN_PATHS, worlds, 11, frames),
-        (test_src, TEST_PATHS, len(TEST_PATHS), 12, test_frames),
+        (train_src, TRAIN_PATHS, size.train_worlds, 11, size.train_frames),
+        (test_src, TEST_PATHS, len(TEST_PATHS), 12, size.test_frames),
     ):
         write_dataset(
             SynthConfig(
@@ -98,7 +109,7 @@ def make_data(root: Path, quick: bool) -> dict[str, Path]:
             out,
             workers=2,
         )
-    last_train = f"{worlds - 1:02d}"
+    last_train = f"{size.train_worlds - 1:02d}"
     options = IngestOptions(max_samples_per_shard=32, val_fraction=0.0, val_sessions=(last_train,))
     ingest_sequential("kitti-odometry", train_src, str(root / "shards"), options)
     return {"train": train_src, "test": test_src, "shards": root / "shards"}
@@ -290,17 +301,18 @@ def benchmark_learning(
     minutes = (time.monotonic() - started) / 60
     runs = [main[0]] + [r[0] for r in ablation + swept]
 
-    test_frames = TEST_FRAMES if not quick else 100
+    size = data_size(quick)
     lines = [
         f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min)"
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
-        + f"; `cpu` preset (lr 2e-3, smoothness 1e-3), {TRAIN_WORLDS if not quick else 4} "
+        + f"; `cpu` preset (lr 2e-3, smoothness 1e-3), {size.train_worlds} "
         "training worlds, 2 Ray Train workers, batch 4, "
         f"{SIZE}x{SIZE}; {minutes:.0f} min in all on this machine"
         + (" (`--quick`: a plumbing check, not the proof)" if quick else "")
-        + f". Test: 2 held-out worlds on the first {test_frames} frames of the KITTI 09 and 10 "
-        "paths; train: 2 of the training worlds (120 frames of the 00/02 paths). Snippet ATE "
+        + f". Test: 2 held-out worlds on the first {size.test_frames} frames of the KITTI 09 and "
+        f"10 paths; train: 2 of the training worlds ({size.train_frames} frames of the 00/02 "
+        "paths). Snippet ATE "
         "per the SfMLearner protocol (per-snippet least-squares scale); t_rel/r_rel over "
         "100-800 m segments after the iterative snippet scaling.",
         "",
