@@ -6,6 +6,7 @@ functions live here rather than in ``models/__init__.py``, which must not import
 
 from __future__ import annotations
 
+import functools
 from typing import TypeVar
 
 import torch
@@ -82,10 +83,36 @@ def build_optimizer(cfg: TrainConfig, model: SfMModel) -> torch.optim.Adam:
     )
 
 
+def lr_factor(
+    step: int, *, steps_per_epoch: int, step_epochs: int, gamma: float, warmup_steps: int
+) -> float:
+    """Learning-rate multiplier after ``step`` optimiser steps.
+
+    ``gamma`` per ``step_epochs`` finished epochs (the paper's StepLR), times a linear warm-up
+    ``(step + 1) / warmup_steps`` over the first ``warmup_steps`` steps (so the first step is
+    taken at ``lr / warmup_steps``, never at 0).
+    """
+    decay = gamma ** ((step // steps_per_epoch) // step_epochs)
+    warmup = min(1.0, (step + 1) / warmup_steps) if warmup_steps > 0 else 1.0
+    return decay * warmup
+
+
 def build_scheduler(
-    cfg: TrainConfig, optimizer: torch.optim.Optimizer
-) -> torch.optim.lr_scheduler.StepLR:
-    """Halve both learning rates every ``lr_step_epochs``; step it once per epoch."""
-    return torch.optim.lr_scheduler.StepLR(
-        optimizer, step_size=cfg.optim.lr_step_epochs, gamma=cfg.optim.lr_gamma
+    cfg: TrainConfig, optimizer: torch.optim.Optimizer, steps_per_epoch: int
+) -> torch.optim.lr_scheduler.LambdaLR:
+    """Both learning rates on ``lr_factor``'s schedule; step it after every optimiser step.
+
+    One per-step scheduler (not a per-epoch StepLR) so that a warm-up measured in steps and
+    the epoch-wise halving compose, and a resumed run lands on the same rate at the same step.
+    """
+    optim = cfg.optim
+    if steps_per_epoch < 1:
+        raise ValueError(f"steps_per_epoch must be at least 1, got {steps_per_epoch}")
+    schedule = functools.partial(
+        lr_factor,
+        steps_per_epoch=steps_per_epoch,
+        step_epochs=optim.lr_step_epochs,
+        gamma=optim.lr_gamma,
+        warmup_steps=optim.warmup_steps,
     )
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)

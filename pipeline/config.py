@@ -98,6 +98,11 @@ class OptimConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     lr_step_epochs: int = 80  # StepLR: halve every 80 epochs
     lr_gamma: float = 0.5
+    # Linear learning-rate ramp from lr/warmup_steps to lr over the first optimiser steps (0:
+    # none, the paper). Adam's first steps are its largest relative to the gradient's scale.
+    warmup_steps: int = 0
+    # Clip the global gradient norm (over both networks) to this before each step (0: off).
+    grad_clip_norm: float = 0.0
     weight_decay: float = 0.0  # the paper uses none
     # dtype of the DDP gradient all-reduce: "fp32", or "bf16"/"fp16" for half the bytes
     grad_allreduce: Literal["fp32", "bf16", "fp16"] = "fp32"
@@ -322,6 +327,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     for name in ("batch_size", "epochs", "lr_step_epochs"):
         if getattr(cfg.optim, name) < 1:
             problems.append(f"optim.{name} must be at least 1")
+    if cfg.optim.warmup_steps < 0 or cfg.optim.grad_clip_norm < 0:
+        problems.append("optim.warmup_steps and optim.grad_clip_norm must be >= 0 (0: off)")
     for name in ("log_every", "image_every", "checkpoint_every", "val_max_samples"):
         if getattr(cfg.schedule, name) < 1:
             problems.append(f"schedule.{name} must be at least 1")

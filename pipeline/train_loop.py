@@ -13,6 +13,7 @@ imports ``ray.train``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tempfile
 import time
@@ -90,23 +91,31 @@ def train_step(
     batch: Batch,
     *,
     generator: torch.Generator | None = None,
+    grad_clip_norm: float = 0.0,
 ) -> dict[str, float]:
     """Forward, backward and one optimiser step on ``batch``.
 
     ``model`` is an ``SfMModel`` or a DDP wrapper of one. ``generator`` must live on the
-    batch's device: it drives augmentation and the auto-mask tie-break.
+    batch's device: it drives augmentation and the auto-mask tie-break. ``grad_clip_norm`` > 0
+    rescales the gradients of both networks together so their global L2 norm is at most that;
+    under DDP the gradients are already averaged over ranks here, so every rank clips alike.
 
     Returns:
         The loss terms as floats, keyed ``loss``, ``photometric``, ``smoothness``,
-        ``automask_fraction``.
+        ``automask_fraction``, and ``grad_norm``: the global gradient norm before clipping
+        (a diverging run shows here first).
     """
     model.train()
     out = model(batch["rgb_tgt"], batch["rgb_ctx"], batch["K"], generator=generator)
     optimizer.zero_grad(set_to_none=True)
     out.loss.total.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(
+        model.parameters(), grad_clip_norm if grad_clip_norm > 0 else math.inf
+    )
     optimizer.step()
     terms = out.loss._asdict()
     terms["loss"] = terms.pop("total")
+    terms["grad_norm"] = grad_norm
     return {name: float(value.detach()) for name, value in terms.items()}
 
 
@@ -193,7 +202,9 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
 
     model = build_sfm_model(cfg)
     optimizer = build_optimizer(cfg, model)
-    scheduler = build_scheduler(cfg, optimizer)
+    urls, num_samples = shard_urls(job.shards, "train")
+    steps_per_epoch = batches_per_epoch(num_samples, world_size=world, batch_size=per_rank)
+    scheduler = build_scheduler(cfg, optimizer, steps_per_epoch)
     state = TrainState()
     checkpoint = ray.train.get_checkpoint()
     if checkpoint is not None:  # a retry after a failure, or a resubmitted job
@@ -206,8 +217,6 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
     ddp = ray.train.torch.prepare_model(model, parallel_strategy_kwargs=DDP_OPTIONS)
     set_grad_allreduce(ddp, cfg.optim.grad_allreduce)
 
-    urls, num_samples = shard_urls(job.shards, "train")
-    steps_per_epoch = batches_per_epoch(num_samples, world_size=world, batch_size=per_rank)
     total = _train_steps(cfg, job, steps_per_epoch)
     if board is not None:
         board.join.remote(rank, os.getpid(), state.step, total)
@@ -247,13 +256,15 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
         for batch in loader:
             started = time.perf_counter()
             batch = batch_to(batch, device)
-            terms = train_step(ddp, optimizer, batch, generator=generator)
+            terms = train_step(
+                ddp, optimizer, batch, generator=generator, grad_clip_norm=cfg.optim.grad_clip_norm
+            )
+            scheduler.step()
             finished = time.perf_counter()
             window.add(finished - waited_since, started - waited_since)
             state.step += 1
             state.samples_seen += cfg.optim.batch_size
             if state.step % steps_per_epoch == 0:
-                scheduler.step()
                 state.epoch += 1
                 epoch_time = {"epoch_time_s": finished - epoch_start, "epoch": state.epoch}
                 tracker.log_metrics(epoch_time, state.step)

@@ -162,7 +162,7 @@ def tiny_checkpoint(folder, overrides=()):
         folder,
         model=model,
         optimizer=optimizer,
-        scheduler=build_scheduler(cfg, optimizer),
+        scheduler=build_scheduler(cfg, optimizer, steps_per_epoch=1),
         state=TrainState(step=3),
         cfg=cfg,
     )

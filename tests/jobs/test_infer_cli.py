@@ -41,7 +41,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     cfg = load_config("cpu", overrides=TINY)
     model = build_sfm_model(cfg)
     optimizer = build_optimizer(cfg, model)
-    scheduler = build_scheduler(cfg, optimizer)
+    scheduler = build_scheduler(cfg, optimizer, steps_per_epoch=1)
     save_checkpoint(
         folder, model=model, optimizer=optimizer, scheduler=scheduler, state=TrainState(), cfg=cfg
     )

@@ -42,7 +42,7 @@ def setup():
     cfg = load_config("cpu", overrides=OVERRIDES)
     model = build_sfm_model(cfg)
     optimizer = build_optimizer(cfg, model)
-    return cfg, model, optimizer, build_scheduler(cfg, optimizer)
+    return cfg, model, optimizer, build_scheduler(cfg, optimizer, steps_per_epoch=1)
 
 
 def test_resume_continues_exactly(tmp_path: Path) -> None:
