@@ -40,6 +40,8 @@ class DepthNetConfig:
     disp_mapping: Literal["minmax", "sfmlearner"] = "minmax"  # sigmoid -> depth (METHOD a.2)
     min_depth: float = 0.1  # monodepth2's range; bounds depth for the minmax mapping
     max_depth: float = 100.0
+    # Inverse depth divided by its per-image mean wherever it is used (DDVO); not in the paper.
+    mean_normalized: bool = False
 
 
 @dataclass(**_FROZEN)
@@ -155,6 +157,11 @@ def cpu_preset() -> TrainConfig:
       pose net's translation stayed near zero for the first 400 steps (held-out 5-frame ATE
       0.93 m, zero motion 1.00); at 2e-3 it reached 0.024 m by step 1500, past the
       straight-ahead baseline (0.028 m).
+    - A 100-step linear warm-up of both rates (the paper has none): at 2e-3 from the first
+      step, Adam's first, sign-like updates sometimes blew the pose net up within 25 steps
+      (48 training worlds: mean predicted |t| 3.6 and rotation 80-115 degrees per frame, then
+      every warp left the image and all gradients were exactly zero for good). With the
+      warm-up the same run stayed at |t| ~0.01, rotation < 1 degree, and depth took shape.
     """
     return TrainConfig(
         preset="cpu",
@@ -163,7 +170,14 @@ def cpu_preset() -> TrainConfig:
         depth_net=DepthNetConfig(width_mult=0.5),
         pose_net=PoseNetConfig(width_mult=0.5),
         loss=LossConfig(smoothness_weight=1e-3),
-        optim=OptimConfig(batch_size=4, epochs=20, lr_step_epochs=8, lr_depth=2e-3, lr_pose=2e-3),
+        optim=OptimConfig(
+            batch_size=4,
+            epochs=20,
+            lr_step_epochs=8,
+            lr_depth=2e-3,
+            lr_pose=2e-3,
+            warmup_steps=100,
+        ),
         schedule=ScheduleConfig(
             log_every=5, image_every=50, checkpoint_every=100, val_max_samples=64
         ),

@@ -26,6 +26,7 @@ def test_paper_preset_is_exactly_the_paper() -> None:
     assert cfg.optim.betas == (0.9, 0.999)
     assert (cfg.optim.lr_depth, cfg.optim.lr_pose) == (1e-3, 5e-4)
     assert (cfg.optim.lr_step_epochs, cfg.optim.lr_gamma) == (80, 0.5)
+    assert cfg.optim.warmup_steps == 0 and cfg.optim.grad_clip_norm == 0.0  # no warm-up, no clip
     assert cfg.loss.ssim_weight == 0.85
     assert cfg.loss.smoothness_weight == 0.1
     patches = cfg.augment.noise_patches
@@ -40,6 +41,7 @@ def test_cpu_preset_is_small() -> None:
     assert cfg.preset == "cpu"
     assert cfg.loss.smoothness_weight == 1e-3  # see cpu_preset's docstring
     assert (cfg.optim.lr_depth, cfg.optim.lr_pose) == (2e-3, 2e-3)  # ditto
+    assert cfg.optim.warmup_steps == 100  # ditto
     assert cfg.loss.ssim_weight == 0.85 and cfg.augment.noise_patches.coverage == (0.2, 0.4)
 
 
