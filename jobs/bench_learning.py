@@ -1,6 +1,7 @@
 """Does it learn? The two-stream model against honest baselines, and the paper's ablation.
 
     python jobs/benchmark.py learning [--quick] [--steps N] [--arm-steps N] [--sweep-steps N]
+                                      [--train-worlds N] [--set KEY=VALUE ...]
 
 Data (generated, nothing downloaded): KITTI-layout synthetic sequences, each its own world,
 whose camera paths follow real KITTI trajectories: training worlds on 120-frame pieces of the
@@ -84,12 +85,11 @@ class DataSize:
     test_frames: int  # per test world
 
 
-def data_size(quick: bool) -> DataSize:
-    return DataSize(60, 4, 100) if quick else DataSize(120, TRAIN_WORLDS, TEST_FRAMES)
+def data_size(quick: bool, train_worlds: int = TRAIN_WORLDS) -> DataSize:
+    return DataSize(60, 4, 100) if quick else DataSize(120, train_worlds, TEST_FRAMES)
 
 
-def make_data(root: Path, quick: bool) -> dict[str, Path]:
-    size = data_size(quick)
+def make_data(root: Path, size: DataSize) -> dict[str, Path]:
     train_src, test_src = root / "train_src", root / "test_src"
     for out, paths, count, seed, length in (
         (train_src, TRAIN_PATHS, size.train_worlds, 11, size.train_frames),
@@ -270,24 +270,32 @@ HEADER = [
 
 
 def benchmark_learning(
-    quick: bool, steps: int | None, arm_steps: int | None, sweep_steps: int = 0
+    quick: bool,
+    steps: int | None,
+    arm_steps: int | None,
+    sweep_steps: int = 0,
+    train_worlds: int | None = None,
+    overrides: tuple[str, ...] = (),
 ) -> str:
+    """Train, score and tabulate; ``overrides`` (``key=value``) apply to every run alike."""
     main_steps = steps or (150 if quick else 6000)
     arm_steps = (150 if quick else 2000) if arm_steps is None else arm_steps
     started = time.monotonic()
     uri = tracking.resolve_tracking_uri(None)
     tracking.init_store(uri)
     train_names = [f"{i:02d}" for i in range(2)]
+    common = list(overrides)
     with tempfile.TemporaryDirectory(prefix="bench_learning_") as tmp:
         root = Path(tmp)
-        data = make_data(root, quick)
+        size = data_size(quick, train_worlds or TRAIN_WORLDS)
+        data = make_data(root, size)
 
         def scores(checkpoint: str) -> tuple[dict, dict]:
             test = score_model(checkpoint, data["test"])
             return test, score_model(checkpoint, data["train"], train_names)
 
-        def run(name: str, overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
-            arm = train_arm(name, overrides, data, budget, root, uri)
+        def run(name: str, arm_overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
+            arm = train_arm(name, [*common, *arm_overrides], data, budget, root, uri)
             return (arm, *scores(arm.checkpoint))
 
         paper = "two-stream + patches (paper)"
@@ -301,12 +309,13 @@ def benchmark_learning(
     minutes = (time.monotonic() - started) / 60
     runs = [main[0]] + [r[0] for r in ablation + swept]
 
-    size = data_size(quick)
     lines = [
         f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min)"
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
-        + f"; `cpu` preset (lr 2e-3, smoothness 1e-3), {size.train_worlds} "
+        + "; `cpu` preset (lr 2e-3, smoothness 1e-3"
+        + "".join(f", {o}" for o in common)
+        + f"), {size.train_worlds} "
         "training worlds, 2 Ray Train workers, batch 4, "
         f"{SIZE}x{SIZE}; {minutes:.0f} min in all on this machine"
         + (" (`--quick`: a plumbing check, not the proof)" if quick else "")

@@ -115,6 +115,16 @@ def main(argv: list[str] | None = None) -> int:
     learning.add_argument(
         "--sweep-steps", type=int, default=0, help="steps per augmentation-sweep arm (0: no sweep)"
     )
+    learning.add_argument(
+        "--train-worlds", type=int, default=None, help="synthetic training worlds (default 12)"
+    )
+    learning.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override for every run alike (repeatable)",
+    )
     for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning, scale, gpu):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
@@ -148,7 +158,14 @@ def main(argv: list[str] | None = None) -> int:
         from jobs.bench_learning import benchmark_learning
 
         title = "Learning: the model against baselines, and the ablation (learning)"
-        body = benchmark_learning(args.quick, args.steps, args.arm_steps, args.sweep_steps)
+        body = benchmark_learning(
+            args.quick,
+            args.steps,
+            args.arm_steps,
+            args.sweep_steps,
+            train_worlds=args.train_worlds,
+            overrides=tuple(args.set),
+        )
     elif args.name == "gpu":
         from jobs.bench_gpu import benchmark_gpu
 
