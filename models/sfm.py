@@ -51,10 +51,6 @@ class SfMModel(nn.Module):
         pose_net: PoseNet (two-stream or RGB-only).
         context_offsets: frame offset of each context relative to the target, e.g. (-1, 1).
         disp_mapping, min_depth, max_depth: sigmoid -> depth mapping (``disp_to_depth``).
-        mean_normalized_depth: divide every predicted inverse depth by its per-image mean
-            (DDVO, Wang et al. 2018). The monocular scale is free anyway; this takes the
-            uniform "everything is far" direction away, in which a depth net trained from
-            scratch can saturate its sigmoid to 0 and never recover (all gradients zero).
         depth_input: depth tower input representation (``depth_stream_input``).
         depth_cap: cap for the ``capped_depth`` representation.
         detach_depth_for_pose: see module docstring.
@@ -75,7 +71,6 @@ class SfMModel(nn.Module):
         disp_mapping: DispMapping,
         min_depth: float,
         max_depth: float,
-        mean_normalized_depth: bool = False,
         depth_input: DepthInput,
         depth_cap: float,
         detach_depth_for_pose: bool,
@@ -96,7 +91,6 @@ class SfMModel(nn.Module):
         self.disp_mapping: DispMapping = disp_mapping
         self.min_depth = min_depth
         self.max_depth = max_depth
-        self.mean_normalized_depth = mean_normalized_depth
         self.depth_input: DepthInput = depth_input
         self.depth_cap = depth_cap
         self.detach_depth_for_pose = detach_depth_for_pose
@@ -109,17 +103,10 @@ class SfMModel(nn.Module):
         self.color_jitter = color_jitter
 
     def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
-        """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units.
-
-        Every consumer (the warp, the loss, inference, evaluation) goes through here, so with
-        ``mean_normalized_depth`` depth and the pose net's translation share one scale.
-        """
-        inv_depth = disp_to_inv_depth(
+        """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
+        return disp_to_inv_depth(
             disp, mapping=self.disp_mapping, min_depth=self.min_depth, max_depth=self.max_depth
         )
-        if self.mean_normalized_depth:
-            inv_depth = inv_depth / inv_depth.mean(dim=(-2, -1), keepdim=True)
-        return inv_depth
 
     def predict_depth(self, image: torch.Tensor) -> torch.Tensor:
         """Scale-0 depth (B, 1, H, W) of images (B, 3, H, W) in [0, 1]."""

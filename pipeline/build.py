@@ -57,7 +57,6 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
         disp_mapping=depth.disp_mapping,
         min_depth=depth.min_depth,
         max_depth=depth.max_depth,
-        mean_normalized_depth=depth.mean_normalized,
         depth_input=pose.depth_input,
         depth_cap=pose.depth_cap,
         detach_depth_for_pose=pose.detach_depth,

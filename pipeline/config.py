@@ -40,8 +40,6 @@ class DepthNetConfig:
     disp_mapping: Literal["minmax", "sfmlearner"] = "minmax"  # sigmoid -> depth (METHOD a.2)
     min_depth: float = 0.1  # monodepth2's range; bounds depth for the minmax mapping
     max_depth: float = 100.0
-    # Inverse depth divided by its per-image mean wherever it is used (DDVO); not in the paper.
-    mean_normalized: bool = False
 
 
 @dataclass(**_FROZEN)

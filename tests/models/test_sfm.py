@@ -182,25 +182,3 @@ def test_inference_helpers_match_the_training_forward() -> None:
         depth = model.predict_depth(tgt)
     torch.testing.assert_close(depth, out.depth)
     assert float(depth.min()) >= 0.1 and float(depth.max()) <= 100.0  # the minmax range
-
-
-def test_mean_normalized_depth_is_the_plain_inverse_depth_over_its_per_image_mean() -> None:
-    model = build_sfm_model(small_config("depth_net.mean_normalized=true"))
-    plain = build_sfm_model(small_config())
-    assert model.mean_normalized_depth and not plain.mean_normalized_depth
-    disp = torch.rand(2, 1, 8, 12) * 0.5 + 0.1  # (B, 1, H, W) sigmoid outputs
-    inv_depth = model.inv_depth(disp)
-    torch.testing.assert_close(inv_depth.mean(dim=(-2, -1)), torch.ones(2, 1))
-    plain_inv = plain.inv_depth(disp)
-    torch.testing.assert_close(inv_depth, plain_inv / plain_inv.mean(dim=(-2, -1), keepdim=True))
-    # Inference goes through the same mapping, so depth and translation share one scale.
-    model.depth_net.load_state_dict(plain.depth_net.state_dict())
-    image = torch.rand(2, 3, 64, 64)
-    with torch.no_grad():
-        depth = model.predict_depth(image)
-        torch.testing.assert_close((1.0 / depth).mean(dim=(-2, -1)), torch.ones(2, 1))
-        plain_depth = plain.predict_depth(image)
-        torch.testing.assert_close(
-            depth / depth.mean(dim=(-2, -1), keepdim=True),
-            plain_depth / plain_depth.mean(dim=(-2, -1), keepdim=True),
-        )
