@@ -103,6 +103,8 @@ class OptimConfig:
     warmup_steps: int = 0
     # Clip the global gradient norm (over both networks) to this before each step (0: off).
     grad_clip_norm: float = 0.0
+    # Stop with an error after this many steps in a row with an exactly-zero gradient (0: off).
+    collapse_patience: int = 50
     weight_decay: float = 0.0  # the paper uses none
     # dtype of the DDP gradient all-reduce: "fp32", or "bf16"/"fp16" for half the bytes
     grad_allreduce: Literal["fp32", "bf16", "fp16"] = "fp32"
@@ -339,8 +341,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     for name in ("batch_size", "epochs", "lr_step_epochs"):
         if getattr(cfg.optim, name) < 1:
             problems.append(f"optim.{name} must be at least 1")
-    if cfg.optim.warmup_steps < 0 or cfg.optim.grad_clip_norm < 0:
-        problems.append("optim.warmup_steps and optim.grad_clip_norm must be >= 0 (0: off)")
+    for name in ("warmup_steps", "grad_clip_norm", "collapse_patience"):
+        if getattr(cfg.optim, name) < 0:
+            problems.append(f"optim.{name} must be >= 0 (0: off)")
     for name in ("log_every", "image_every", "checkpoint_every", "val_max_samples"):
         if getattr(cfg.schedule, name) < 1:
             problems.append(f"schedule.{name} must be at least 1")

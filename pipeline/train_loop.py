@@ -102,20 +102,28 @@ def train_step(
 
     Returns:
         The loss terms as floats, keyed ``loss``, ``photometric``, ``smoothness``,
-        ``automask_fraction``, and ``grad_norm``: the global gradient norm before clipping
-        (a diverging run shows here first).
+        ``automask_fraction``, and the gradient norms before clipping, ``grad_norm`` (global)
+        and ``grad_norm_depth_net`` / ``grad_norm_pose_net`` (a dying run shows here first).
     """
     model.train()
     out = model(batch["rgb_tgt"], batch["rgb_ctx"], batch["K"], generator=generator)
     optimizer.zero_grad(set_to_none=True)
     out.loss.total.backward()
-    grad_norm = torch.nn.utils.clip_grad_norm_(
-        model.parameters(), grad_clip_norm if grad_clip_norm > 0 else math.inf
-    )
+    sfm = getattr(model, "module", model)  # the SfMModel inside a DDP wrapper
+    norms = {
+        name: torch.nn.utils.get_total_norm(
+            [p.grad for p in getattr(sfm, name).parameters() if p.grad is not None]
+        )
+        for name in ("depth_net", "pose_net")
+    }
+    grad_norm = torch.linalg.vector_norm(torch.stack(list(norms.values())))
+    if grad_clip_norm > 0:
+        torch.nn.utils.clip_grads_with_norm_(sfm.parameters(), grad_clip_norm, grad_norm)
     optimizer.step()
     terms = out.loss._asdict()
     terms["loss"] = terms.pop("total")
     terms["grad_norm"] = grad_norm
+    terms.update({f"grad_norm_{name}": norm for name, norm in norms.items()})
     return {name: float(value.detach()) for name, value in terms.items()}
 
 
@@ -171,6 +179,48 @@ class _Window:
         }
         self.__init__()
         return metrics
+
+
+class TrainingCollapsedError(RuntimeError):
+    """The run can no longer learn: a non-finite loss, or no gradient at all for many steps."""
+
+
+class CollapseWatch:
+    """Fail loudly instead of spending the rest of the budget on a run that cannot learn.
+
+    A from-scratch run dies in two ways seen here: the pose net blows up until every warp
+    leaves the image (no gradient anywhere), or the depth net's sigmoid saturates (no
+    gradient into the depth net; the pose net still gets some). Either way a network's
+    gradient norm becomes exactly 0 and stays there while the loss still prints a plausible
+    number. Under DDP the gradients are all-reduced first, so every rank raises at the same
+    step. ``patience`` 0 turns the zero-gradient check off (non-finite values always raise).
+    """
+
+    NETWORKS = ("depth_net", "pose_net")
+
+    def __init__(self, patience: int) -> None:
+        self.patience = patience
+        self.zero_steps = dict.fromkeys(self.NETWORKS, 0)
+
+    def observe(self, step: int, terms: dict[str, float]) -> None:
+        loss, grad_norm = terms["loss"], terms["grad_norm"]
+        if not (math.isfinite(loss) and math.isfinite(grad_norm)):
+            raise TrainingCollapsedError(
+                f"step {step}: loss {loss} and gradient norm {grad_norm} are not both finite; "
+                "lower optim.lr_depth / optim.lr_pose or raise optim.warmup_steps"
+            )
+        for name in self.NETWORKS:
+            zero = terms[f"grad_norm_{name}"] == 0.0
+            self.zero_steps[name] = self.zero_steps[name] + 1 if zero else 0
+            if self.patience and self.zero_steps[name] >= self.patience:
+                raise TrainingCollapsedError(
+                    f"step {step}: the {name}'s gradient has been exactly zero for "
+                    f"{self.zero_steps[name]} steps, so it cannot learn any more (typically "
+                    "the depth net's sigmoid saturated, or the pose net moved every warp out of "
+                    "the image: see the logged sample panels). Lower optim.lr_depth / "
+                    "optim.lr_pose or raise optim.warmup_steps; optim.collapse_patience=0 "
+                    "turns this check off"
+                )
 
 
 def learning_rates(optimizer: torch.optim.Optimizer) -> dict[str, float]:
@@ -250,6 +300,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
     generator = torch.Generator(device=device).manual_seed(cfg.seed * 7919 + rank + state.step)
     schedule, batch_size = cfg.schedule, cfg.optim.batch_size
     window = _Window()
+    watch = CollapseWatch(cfg.optim.collapse_patience)
     terms: dict[str, float] = {}
     while state.step < total:
         epoch_start = waited_since = time.perf_counter()
@@ -260,6 +311,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
                 ddp, optimizer, batch, generator=generator, grad_clip_norm=cfg.optim.grad_clip_norm
             )
             scheduler.step()
+            watch.observe(state.step + 1, terms)
             finished = time.perf_counter()
             window.add(finished - waited_since, started - waited_since)
             state.step += 1

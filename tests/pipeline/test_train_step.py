@@ -11,7 +11,7 @@ from helpers import make_K
 from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
-from pipeline.train_loop import train_step
+from pipeline.train_loop import CollapseWatch, TrainingCollapsedError, train_step
 
 TINY = ["depth_net.width_mult=0.25", "pose_net.width_mult=0.25", "data.height=48", "data.width=64"]
 
@@ -25,7 +25,15 @@ def test_train_step_updates_both_networks_and_reports_terms() -> None:
         rgb_tgt=torch.rand(2, 3, 48, 64), rgb_ctx=torch.rand(2, 2, 3, 48, 64), K=make_K(48, 64, 2)
     )
     terms = train_step(model, optimizer, batch, generator=torch.Generator().manual_seed(0))
-    assert set(terms) == {"loss", "photometric", "smoothness", "automask_fraction", "grad_norm"}
+    assert set(terms) == {
+        "loss",
+        "photometric",
+        "smoothness",
+        "automask_fraction",
+        "grad_norm",
+        "grad_norm_depth_net",
+        "grad_norm_pose_net",
+    }
     assert all(isinstance(v, float) and math.isfinite(v) for v in terms.values())
     assert terms["loss"] > terms["photometric"] > 0.0
     for net in ("depth_net", "pose_net"):
@@ -58,3 +66,42 @@ def test_grad_clip_bounds_the_global_norm_and_reports_it_unclipped() -> None:
     )
     assert terms["grad_norm"] > 10 * cfg.optim.grad_clip_norm  # the clip really acted
     assert float(clipped) == pytest.approx(cfg.optim.grad_clip_norm, rel=1e-3)
+
+
+def test_collapse_watch_raises_on_a_dead_network_or_a_non_finite_run() -> None:
+    watch = CollapseWatch(patience=3)
+    alive = {"loss": 0.07, "grad_norm": 0.02}
+    alive |= {"grad_norm_depth_net": 0.01, "grad_norm_pose_net": 0.01}
+    depth_dead = {**alive, "grad_norm_depth_net": 0.0}
+    for step in range(1, 10):  # zero gradients interrupted by a live step never add up
+        watch.observe(step, depth_dead if step % 3 else alive)
+    watch.observe(10, depth_dead)
+    watch.observe(11, depth_dead)
+    with pytest.raises(TrainingCollapsedError, match=r"step 12: the depth_net's .* for 3 steps"):
+        watch.observe(12, depth_dead)
+    with pytest.raises(TrainingCollapsedError, match="not both finite"):
+        CollapseWatch(patience=0).observe(1, {**alive, "loss": math.nan})
+    off = CollapseWatch(patience=0)
+    for step in range(100):
+        off.observe(step, {**depth_dead, "grad_norm_pose_net": 0.0})
+
+
+def test_a_saturated_depth_net_gets_exactly_zero_gradient() -> None:
+    """The dead state the watch looks for is real: with every disparity pre-activation
+    hugely negative the sigmoid is exactly 0, depth is max_depth everywhere, and no gradient
+    reaches the depth net, though the loss is finite and the pose net still learns."""
+    cfg = load_config("cpu", overrides=[*TINY, "pose_net.two_stream=false"])
+    model = build_sfm_model(cfg)
+    with torch.no_grad():
+        for name, p in model.depth_net.named_parameters():
+            if name.endswith("bias"):
+                p.fill_(-200.0)
+    optimizer = build_optimizer(cfg, model)
+    batch = Batch(
+        rgb_tgt=torch.rand(2, 3, 48, 64), rgb_ctx=torch.rand(2, 2, 3, 48, 64), K=make_K(48, 64, 2)
+    )
+    terms = train_step(model, optimizer, batch, generator=torch.Generator().manual_seed(0))
+    assert terms["grad_norm_depth_net"] == 0.0 and terms["grad_norm_pose_net"] > 0.0
+    assert math.isfinite(terms["loss"])
+    with pytest.raises(TrainingCollapsedError, match="depth_net"):
+        CollapseWatch(patience=1).observe(1, terms)
