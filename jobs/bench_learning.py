@@ -30,6 +30,7 @@ beside the training runs, and the figure is written to ``docs/learning_curves.pn
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -147,6 +148,34 @@ def train_arm(name: str, overrides: list[str], data: dict[str, Path], steps: int
     checkpoint = printed["checkpoint"]
     best = printed.get("best_checkpoint", checkpoint)
     return ArmRun(name, steps, minutes, checkpoint, best, printed["run_id"])
+
+
+def reuse_arm(name: str, run_id: str, data: dict[str, Path], root: Path, uri: str) -> ArmRun:
+    """An earlier training run of arm ``name``, from its mlflow run: checkpoints, steps, time.
+
+    For scoring a finished run again without training it again (its checkpoints are
+    artifacts). The run must have trained on exactly the shards ``make_data`` regenerated here.
+    """
+    client = MlflowClient(uri)
+    run = client.get_run(run_id)
+    digest = json.loads((data["shards"] / "summary.json").read_text())["digest"]
+    if run.data.tags.get("dataset_digest") != digest:
+        raise ValueError(
+            f"mlflow run {run_id} trained on dataset {run.data.tags.get('dataset_digest')}, "
+            f"not on this benchmark's data ({digest}): other --train-worlds or --quick?"
+        )
+    if run.info.status != "FINISHED":
+        raise ValueError(f"mlflow run {run_id} is {run.info.status}, not FINISHED")
+    steps = max(m.step for m in client.get_metric_history(run_id, "loss"))
+    folder = root / "reused" / run_id
+    last = tracking.download_run_artifacts(uri, run_id, "checkpoint/last", folder)
+    best = last
+    if client.list_artifacts(run_id, "checkpoint/best"):
+        best = tracking.download_run_artifacts(uri, run_id, "checkpoint/best", folder)
+    minutes = (run.info.end_time - run.info.start_time) / 60_000
+    print(f"  {name}: reusing mlflow run {run_id} ({steps} steps, {minutes:.1f} min)",
+          file=sys.stderr, flush=True)  # fmt: skip
+    return ArmRun(name, steps, minutes, str(last), str(best), run_id)
 
 
 def _slug(name: str) -> str:
@@ -276,8 +305,12 @@ def benchmark_learning(
     sweep_steps: int = 0,
     train_worlds: int | None = None,
     overrides: tuple[str, ...] = (),
+    main_run: str | None = None,
 ) -> str:
-    """Train, score and tabulate; ``overrides`` (``key=value``) apply to every run alike."""
+    """Train, score and tabulate; ``overrides`` (``key=value``) apply to every run alike.
+
+    ``main_run``: an mlflow run id of an earlier main run on the same data, scored instead of
+    training the main arm again (e.g. after the scoring of a long run failed)."""
     main_steps = steps or (150 if quick else 6000)
     arm_steps = (150 if quick else 2000) if arm_steps is None else arm_steps
     started = time.monotonic()
@@ -299,7 +332,12 @@ def benchmark_learning(
             return (arm, *scores(arm.checkpoint))
 
         paper = "two-stream + patches (paper)"
-        main = run(paper, ARMS[paper], main_steps)
+        if main_run:
+            reused = reuse_arm(paper, main_run, data, root, uri)
+            main_steps = reused.steps
+            main = (reused, *scores(reused.checkpoint))
+        else:
+            main = run(paper, ARMS[paper], main_steps)
         main_best = main if main[0].best_checkpoint == main[0].checkpoint else (
             main[0], *scores(main[0].best_checkpoint))  # fmt: skip
         ablation = [run(n, o, arm_steps) for n, o in ARMS.items()] if arm_steps > 0 else []
@@ -310,7 +348,9 @@ def benchmark_learning(
     runs = [main[0]] + [r[0] for r in ablation + swept]
 
     lines = [
-        f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min)"
+        f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min"
+        + (f"; mlflow run {main_run}, trained by an earlier invocation" if main_run else "")
+        + ")"
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
         + "; `cpu` preset (lr 2e-3, smoothness 1e-3"

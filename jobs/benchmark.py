@@ -119,6 +119,12 @@ def main(argv: list[str] | None = None) -> int:
         "--train-worlds", type=int, default=None, help="synthetic training worlds (default 12)"
     )
     learning.add_argument(
+        "--main-run",
+        default=None,
+        metavar="RUN_ID",
+        help="score this earlier main run (mlflow run id) instead of training it again",
+    )
+    learning.add_argument(
         "--set",
         action="append",
         default=[],
@@ -165,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             args.sweep_steps,
             train_worlds=args.train_worlds,
             overrides=tuple(args.set),
+            main_run=args.main_run,
         )
     elif args.name == "gpu":
         from jobs.bench_gpu import benchmark_gpu
