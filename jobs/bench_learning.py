@@ -49,6 +49,7 @@ from ingest.sources import read_session
 from ingest.synthetic import SynthConfig, write_dataset
 from jobs.evaluate_model import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline import tracking
+from pipeline.dataset import batches_per_epoch
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
 from pipeline.inference import load_model
 from pipeline.job_output import job_result
@@ -154,15 +155,26 @@ def reuse_arm(name: str, run_id: str, data: dict[str, Path], root: Path, uri: st
     """An earlier training run of arm ``name``, from its mlflow run: checkpoints, steps, time.
 
     For scoring a finished run again without training it again (its checkpoints are
-    artifacts). The run must have trained on exactly the shards ``make_data`` regenerated here.
+    artifacts). The data is regenerated from the same seeds, but the ingest digest covers the
+    source paths (a new temporary folder each time), so the check that the run trained on this
+    data is its epoch length: the step of its first ``epoch`` metric must be the number of
+    steps an epoch of these shards takes (which --train-worlds and --quick change).
     """
     client = MlflowClient(uri)
     run = client.get_run(run_id)
-    digest = json.loads((data["shards"] / "summary.json").read_text())["digest"]
-    if run.data.tags.get("dataset_digest") != digest:
+    summary = json.loads((data["shards"] / "summary.json").read_text())
+    per_rank = int(run.data.params["optim.batch_size"]) // int(run.data.params["job.workers"])
+    expected = batches_per_epoch(
+        summary["samples_per_split"]["train"],
+        world_size=int(run.data.params["job.workers"]),
+        batch_size=per_rank,
+    )
+    epochs = client.get_metric_history(run_id, "epoch")
+    first_epoch = min((m.step for m in epochs), default=None)
+    if first_epoch != expected:
         raise ValueError(
-            f"mlflow run {run_id} trained on dataset {run.data.tags.get('dataset_digest')}, "
-            f"not on this benchmark's data ({digest}): other --train-worlds or --quick?"
+            f"mlflow run {run_id} finished its first epoch at step {first_epoch}; an epoch of "
+            f"this benchmark's data is {expected} steps: other --train-worlds or --quick?"
         )
     if run.info.status != "FINISHED":
         raise ValueError(f"mlflow run {run_id} is {run.info.status}, not FINISHED")
