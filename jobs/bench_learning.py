@@ -1,7 +1,7 @@
 """Does it learn? The two-stream model against honest baselines, and the paper's ablation.
 
     python jobs/benchmark.py learning [--quick] [--steps N] [--arm-steps N] [--sweep-steps N]
-                                      [--train-worlds N] [--set KEY=VALUE ...]
+                                      [--train-worlds N] [--set KEY=VALUE ...] [--main-run ID]
 
 Data (generated, nothing downloaded): KITTI-layout synthetic sequences, each its own world,
 whose camera paths follow real KITTI trajectories: training worlds on 120-frame pieces of the
