@@ -130,6 +130,15 @@ def restore(
     scheduler: torch.optim.lr_scheduler.LRScheduler,
 ) -> TrainState:
     """Resume exactly: weights, optimiser, schedule, RNG; returns the saved ``TrainState``."""
+    if isinstance(scheduler, torch.optim.lr_scheduler.LambdaLR) and (
+        "lr_lambdas" not in checkpoint["scheduler"]
+    ):
+        # Before optim.warmup_steps the schedule was a StepLR stepped once per epoch; its
+        # position cannot be carried over to a per-step schedule exactly.
+        raise ValueError(
+            "this checkpoint was written with the old per-epoch learning-rate schedule and "
+            "cannot be resumed by this code; start a new run from its weights with --init-from"
+        )
     load_weights(model, checkpoint)
     optimizer.load_state_dict(checkpoint["optimizer"])
     scheduler.load_state_dict(checkpoint["scheduler"])

@@ -90,3 +90,21 @@ def test_checkpoint_carries_config_and_loads_weights_only(tmp_path: Path) -> Non
         torch.testing.assert_close(a, b)
     with pytest.raises(ValueError, match="not a checkpoint"):
         load_checkpoint(tmp_path / "missing")
+
+
+def test_a_checkpoint_of_the_old_per_epoch_schedule_refuses_to_resume(tmp_path: Path) -> None:
+    cfg, model, optimizer, _ = setup()
+    old_schedule = torch.optim.lr_scheduler.StepLR(optimizer, step_size=8, gamma=0.5)
+    save_checkpoint(
+        tmp_path,
+        model=model,
+        optimizer=optimizer,
+        scheduler=old_schedule,
+        state=TrainState(step=4),
+        cfg=cfg,
+    )
+    checkpoint = load_checkpoint(tmp_path)
+    _, model2, optimizer2, scheduler2 = setup()
+    with pytest.raises(ValueError, match=r"old per-epoch learning-rate schedule.*--init-from"):
+        restore(checkpoint, model=model2, optimizer=optimizer2, scheduler=scheduler2)
+    load_weights(model2, checkpoint)  # the weights still serve a fine-tune or an evaluation
