@@ -162,12 +162,14 @@ def reuse_arm(name: str, run_id: str, data: dict[str, Path], root: Path, uri: st
     """
     client = MlflowClient(uri)
     run = client.get_run(run_id)
+    if run.info.status != "FINISHED":
+        raise ValueError(f"mlflow run {run_id} is {run.info.status}, not FINISHED")
     summary = json.loads((data["shards"] / "summary.json").read_text())
-    per_rank = int(run.data.params["optim.batch_size"]) // int(run.data.params["job.workers"])
+    workers = int(run.data.params["job.workers"])
     expected = batches_per_epoch(
         summary["samples_per_split"]["train"],
-        world_size=int(run.data.params["job.workers"]),
-        batch_size=per_rank,
+        world_size=workers,
+        batch_size=int(run.data.params["optim.batch_size"]) // workers,
     )
     epochs = client.get_metric_history(run_id, "epoch")
     first_epoch = min((m.step for m in epochs), default=None)
@@ -176,8 +178,6 @@ def reuse_arm(name: str, run_id: str, data: dict[str, Path], root: Path, uri: st
             f"mlflow run {run_id} finished its first epoch at step {first_epoch}; an epoch of "
             f"this benchmark's data is {expected} steps: other --train-worlds or --quick?"
         )
-    if run.info.status != "FINISHED":
-        raise ValueError(f"mlflow run {run_id} is {run.info.status}, not FINISHED")
     steps = max(m.step for m in client.get_metric_history(run_id, "loss"))
     folder = root / "reused" / run_id
     last = tracking.download_run_artifacts(uri, run_id, "checkpoint/last", folder)

@@ -49,6 +49,8 @@ DDP_OPTIONS = {"gradient_as_bucket_view": True, "static_graph": True}
 # ``optim.grad_allreduce``: the dtype gradients travel in. bf16 keeps fp32's exponent range
 # (fp16 flushes gradients below 6e-8 to zero, and photometric gradients get that small).
 GRAD_ALLREDUCE_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+# The SfMModel's two networks, by attribute name: each gets its own gradient norm.
+NETWORKS = ("depth_net", "pose_net")
 
 
 def _half_allreduce_hook(dtype: torch.dtype):
@@ -114,7 +116,7 @@ def train_step(
         name: torch.nn.utils.get_total_norm(
             [p.grad for p in getattr(sfm, name).parameters() if p.grad is not None]
         )
-        for name in ("depth_net", "pose_net")
+        for name in NETWORKS
     }
     grad_norm = torch.linalg.vector_norm(torch.stack(list(norms.values())))
     if grad_clip_norm > 0:
@@ -196,11 +198,9 @@ class CollapseWatch:
     step. ``patience`` 0 turns the zero-gradient check off (non-finite values always raise).
     """
 
-    NETWORKS = ("depth_net", "pose_net")
-
     def __init__(self, patience: int) -> None:
         self.patience = patience
-        self.zero_steps = dict.fromkeys(self.NETWORKS, 0)
+        self.zero_steps = dict.fromkeys(NETWORKS, 0)
 
     def observe(self, step: int, terms: dict[str, float]) -> None:
         loss, grad_norm = terms["loss"], terms["grad_norm"]
@@ -209,7 +209,7 @@ class CollapseWatch:
                 f"step {step}: loss {loss} and gradient norm {grad_norm} are not both finite; "
                 "lower optim.lr_depth / optim.lr_pose or raise optim.warmup_steps"
             )
-        for name in self.NETWORKS:
+        for name in NETWORKS:
             zero = terms[f"grad_norm_{name}"] == 0.0
             self.zero_steps[name] = self.zero_steps[name] + 1 if zero else 0
             if self.patience and self.zero_steps[name] >= self.patience:
