@@ -150,6 +150,11 @@ class DispNet(nn.Module):
         )
         init_xavier(self)
 
+    def input_layers(self) -> dict[str, nn.Module]:
+        """The first encoder conv ("image"): no gradient reaches it only when the output no
+        longer depends on the image at all (every sigmoid saturated; skips bypass the rest)."""
+        return {"image": self.encoder[0][0][0]}
+
     def forward(self, image: torch.Tensor) -> list[torch.Tensor]:
         """Predict disparity.
 

@@ -111,6 +111,18 @@ class PoseNet(nn.Module):
         )
         init_xavier(self)
 
+    def input_layers(self) -> dict[str, nn.Module]:
+        """The first conv of each stream ("rgb", and "depth" when two-stream).
+
+        A tower has no skip connections, so a stream's output depends on its input exactly
+        when some gradient reaches this layer: all-zero gradient here means a layer further
+        in has every ReLU off for every sample (a "dead" tower whose output is a constant).
+        """
+        layers: dict[str, nn.Module] = {"rgb": self.rgb_tower.layers[0]}
+        if self.depth_tower is not None:
+            layers["depth"] = self.depth_tower.layers[0]
+        return layers
+
     def forward(
         self,
         rgb_first: torch.Tensor,

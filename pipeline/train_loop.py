@@ -104,21 +104,19 @@ def train_step(
 
     Returns:
         The loss terms as floats, keyed ``loss``, ``photometric``, ``smoothness``,
-        ``automask_fraction``, and the gradient norms before clipping, ``grad_norm`` (global)
-        and ``grad_norm_depth_net`` / ``grad_norm_pose_net`` (a dying run shows here first).
+        ``automask_fraction``, and the gradient norms before clipping: ``grad_norm`` (global),
+        ``grad_norm_depth_net`` / ``grad_norm_pose_net``, and at each input stream's first
+        layer (``input_gradient_norms``; a dying run shows there first).
     """
     model.train()
     out = model(batch["rgb_tgt"], batch["rgb_ctx"], batch["K"], generator=generator)
     optimizer.zero_grad(set_to_none=True)
     out.loss.total.backward()
     sfm = getattr(model, "module", model)  # the SfMModel inside a DDP wrapper
-    norms = {
-        name: torch.nn.utils.get_total_norm(
-            [p.grad for p in getattr(sfm, name).parameters() if p.grad is not None]
-        )
-        for name in NETWORKS
-    }
+    norms = {name: _grad_norm(getattr(sfm, name)) for name in NETWORKS}
     grad_norm = torch.linalg.vector_norm(torch.stack(list(norms.values())))
+    # Taken before clipping, which scales but never zeroes them.
+    input_norms = input_gradient_norms(sfm)
     if grad_clip_norm > 0:
         torch.nn.utils.clip_grads_with_norm_(sfm.parameters(), grad_clip_norm, grad_norm)
     optimizer.step()
@@ -126,7 +124,29 @@ def train_step(
     terms["loss"] = terms.pop("total")
     terms["grad_norm"] = grad_norm
     terms.update({f"grad_norm_{name}": norm for name, norm in norms.items()})
+    terms.update(input_norms)
     return {name: float(value.detach()) for name, value in terms.items()}
+
+
+def _grad_norm(module: torch.nn.Module) -> torch.Tensor:
+    return torch.nn.utils.get_total_norm(
+        [p.grad for p in module.parameters() if p.grad is not None]
+    )
+
+
+def input_gradient_norms(sfm: SfMModel) -> dict[str, torch.Tensor]:
+    """Gradient norm at the first layer of every input stream, keyed
+    ``grad_norm_<network>_<stream>_input`` (``input_layers()`` of each network).
+
+    Exactly zero means that stream's output no longer depends on its input: a network whose
+    whole gradient is zero shows it, and so does a pose tower with one layer of dead ReLUs,
+    whose remaining biases still get gradient and so hide it from the network's norm.
+    """
+    return {
+        f"grad_norm_{name}_{stream}_input": _grad_norm(layer)
+        for name in NETWORKS
+        for stream, layer in getattr(sfm, name).input_layers().items()
+    }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,17 +210,21 @@ class TrainingCollapsedError(RuntimeError):
 class CollapseWatch:
     """Fail loudly instead of spending the rest of the budget on a run that cannot learn.
 
-    A from-scratch run dies in two ways seen here: the pose net blows up until every warp
-    leaves the image (no gradient anywhere), or the depth net's sigmoid saturates (no
-    gradient into the depth net; the pose net still gets some). Either way a network's
-    gradient norm becomes exactly 0 and stays there while the loss still prints a plausible
-    number. Under DDP the gradients are all-reduced first, so every rank raises at the same
-    step. ``patience`` 0 turns the zero-gradient check off (non-finite values always raise).
+    A from-scratch run dies in three ways seen here, all while the loss still prints a
+    plausible number: the pose net blows up until every warp leaves the image (no gradient
+    anywhere); the depth net's sigmoid saturates (no gradient into the depth net); or a pose
+    tower's ReLUs die: one layer is all zero for every sample, so the tower outputs a
+    constant motion (its biases) whatever the images; at lr 2e-3 without normalisation
+    this is where both towers of a 6000-step run ended, and its constant motion still scored
+    near the straight-ahead baseline. Each shows as an exactly-zero gradient at that
+    stream's first layer (``input_gradient_norms``), which is what is watched. Under DDP the
+    gradients are all-reduced first, so every rank raises at the same step. ``patience`` 0
+    turns the zero-gradient check off (non-finite values always raise).
     """
 
     def __init__(self, patience: int) -> None:
         self.patience = patience
-        self.zero_steps = dict.fromkeys(NETWORKS, 0)
+        self.zero_steps: dict[str, int] = {}
 
     def observe(self, step: int, terms: dict[str, float]) -> None:
         loss, grad_norm = terms["loss"], terms["grad_norm"]
@@ -209,17 +233,23 @@ class CollapseWatch:
                 f"step {step}: loss {loss} and gradient norm {grad_norm} are not both finite; "
                 "lower optim.lr_depth / optim.lr_pose or raise optim.warmup_steps"
             )
-        for name in NETWORKS:
-            zero = terms[f"grad_norm_{name}"] == 0.0
-            self.zero_steps[name] = self.zero_steps[name] + 1 if zero else 0
-            if self.patience and self.zero_steps[name] >= self.patience:
+        for key, value in terms.items():
+            if not (key.startswith("grad_norm_") and key.endswith("_input")):
+                continue
+            zero = value == 0.0
+            self.zero_steps[key] = self.zero_steps.get(key, 0) + 1 if zero else 0
+            if self.patience and self.zero_steps[key] >= self.patience:
+                network, _, stream = (
+                    key.removeprefix("grad_norm_").removesuffix("_input").rpartition("_")
+                )
                 raise TrainingCollapsedError(
-                    f"step {step}: the {name}'s gradient has been exactly zero for "
-                    f"{self.zero_steps[name]} steps, so it cannot learn any more (typically "
-                    "the depth net's sigmoid saturated, or the pose net moved every warp out of "
-                    "the image: see the logged sample panels). Lower optim.lr_depth / "
-                    "optim.lr_pose or raise optim.warmup_steps; optim.collapse_patience=0 "
-                    "turns this check off"
+                    f"step {step}: no gradient has reached the {network}'s {stream} input layer "
+                    f"for {self.zero_steps[key]} steps: its output no longer depends on that "
+                    "input, so it cannot learn any more (a layer of dead ReLUs, a saturated "
+                    "depth sigmoid, or every warp out of the image: see the logged sample "
+                    "panels). pose_net.group_norm=true keeps the pose towers' ReLUs alive; "
+                    "lower optim.lr_depth / optim.lr_pose or raise optim.warmup_steps; "
+                    "optim.collapse_patience=0 turns this check off"
                 )
 
 

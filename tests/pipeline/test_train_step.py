@@ -33,6 +33,9 @@ def test_train_step_updates_both_networks_and_reports_terms() -> None:
         "grad_norm",
         "grad_norm_depth_net",
         "grad_norm_pose_net",
+        "grad_norm_depth_net_image_input",
+        "grad_norm_pose_net_rgb_input",
+        "grad_norm_pose_net_depth_input",
     }
     assert all(isinstance(v, float) and math.isfinite(v) for v in terms.values())
     assert terms["loss"] > terms["photometric"] > 0.0
@@ -71,19 +74,21 @@ def test_grad_clip_bounds_the_global_norm_and_reports_it_unclipped() -> None:
 def test_collapse_watch_raises_on_a_dead_network_or_a_non_finite_run() -> None:
     watch = CollapseWatch(patience=3)
     alive = {"loss": 0.07, "grad_norm": 0.02}
-    alive |= {"grad_norm_depth_net": 0.01, "grad_norm_pose_net": 0.01}
-    depth_dead = {**alive, "grad_norm_depth_net": 0.0}
+    alive |= {"grad_norm_depth_net_image_input": 0.01, "grad_norm_pose_net_rgb_input": 0.01}
+    depth_dead = {**alive, "grad_norm_depth_net_image_input": 0.0}
     for step in range(1, 10):  # zero gradients interrupted by a live step never add up
         watch.observe(step, depth_dead if step % 3 else alive)
     watch.observe(10, depth_dead)
     watch.observe(11, depth_dead)
-    with pytest.raises(TrainingCollapsedError, match=r"step 12: the depth_net's .* for 3 steps"):
+    with pytest.raises(
+        TrainingCollapsedError, match=r"step 12: .* the depth_net's image input layer for 3 steps"
+    ):
         watch.observe(12, depth_dead)
     with pytest.raises(TrainingCollapsedError, match="not both finite"):
         CollapseWatch(patience=0).observe(1, {**alive, "loss": math.nan})
     off = CollapseWatch(patience=0)
     for step in range(100):
-        off.observe(step, {**depth_dead, "grad_norm_pose_net": 0.0})
+        off.observe(step, {**depth_dead, "grad_norm_pose_net_rgb_input": 0.0})
 
 
 def test_a_saturated_depth_net_gets_exactly_zero_gradient() -> None:
@@ -102,6 +107,33 @@ def test_a_saturated_depth_net_gets_exactly_zero_gradient() -> None:
     )
     terms = train_step(model, optimizer, batch, generator=torch.Generator().manual_seed(0))
     assert terms["grad_norm_depth_net"] == 0.0 and terms["grad_norm_pose_net"] > 0.0
+    assert terms["grad_norm_depth_net_image_input"] == 0.0
     assert math.isfinite(terms["loss"])
-    with pytest.raises(TrainingCollapsedError, match="depth_net"):
+    with pytest.raises(TrainingCollapsedError, match="depth_net's image input"):
+        CollapseWatch(patience=1).observe(1, terms)
+
+
+def test_a_dead_pose_tower_outputs_a_constant_and_only_its_input_gradient_shows_it() -> None:
+    """The dead state a 6000-step lr 2e-3 run ended in: one layer of the RGB tower has every
+    ReLU off, so the tower's output is its biases whatever the images. The pose net's total
+    gradient is still > 0 (those biases learn), so only the input-layer norm can tell."""
+    overrides = [*TINY, "pose_net.two_stream=false", "pose_net.group_norm=false"]
+    cfg = load_config("cpu", overrides=overrides)
+    torch.manual_seed(0)
+    model = build_sfm_model(cfg)
+    with torch.no_grad():
+        model.pose_net.rgb_tower.layers[4].bias.fill_(-1e3)  # third conv: pre-ReLU < 0
+    rgb_a, rgb_b = torch.rand(2, 3, 48, 64), torch.rand(2, 3, 48, 64)
+    with torch.no_grad():
+        pose = model.pose_net(rgb_a, rgb_b)  # (2, 6)
+    assert torch.equal(pose[0], pose[1])  # two different pairs, one motion
+    optimizer = build_optimizer(cfg, model)
+    batch = Batch(
+        rgb_tgt=torch.rand(2, 3, 48, 64), rgb_ctx=torch.rand(2, 2, 3, 48, 64), K=make_K(48, 64, 2)
+    )
+    terms = train_step(model, optimizer, batch, generator=torch.Generator().manual_seed(0))
+    assert terms["grad_norm_pose_net"] > 0.0
+    assert terms["grad_norm_pose_net_rgb_input"] == 0.0
+    assert terms["grad_norm_depth_net_image_input"] > 0.0
+    with pytest.raises(TrainingCollapsedError, match=r"pose_net's rgb input layer .*group_norm"):
         CollapseWatch(patience=1).observe(1, terms)
