@@ -28,6 +28,7 @@ from pipeline.metrics import (
     depth_errors,
     evaluate_odometry,
     format_metric,
+    motion_correlations,
 )
 from pipeline.trajectory import chain_relative_transforms
 from pipeline.validation import resize_depth
@@ -77,6 +78,7 @@ class SequenceEvaluation:
             "pose_fps": self.frames_per_s,
             "frames": float(len(self.gt)),
         }
+        values |= motion_correlations(self.gt, self.est)
         values |= {f"depth_{name}": value for name, value in self.depth.items()}
         return values
 

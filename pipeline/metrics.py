@@ -110,6 +110,54 @@ def rotation_angle(R: np.ndarray) -> np.ndarray:
     return np.arctan2(np.linalg.norm(axis, axis=-1) / 2.0, cos)
 
 
+def yaw_angle(R: np.ndarray) -> np.ndarray:
+    """Angle (rad) of rotations (..., 3, 3) about the camera's y axis (down): the turn angle.
+
+    ``atan2(R[0, 2], R[2, 2])``: the direction the rotated optical axis points to in the x-z
+    plane, exact for a pure yaw and the yaw part of a small general rotation.
+    """
+    return np.arctan2(R[..., 0, 2], R[..., 2, 2])
+
+
+# Below this standard deviation (rad, or step-length units) a series counts as constant: a
+# constant step chained into poses and differenced again varies by rounding (~1e-16) only.
+CONSTANT_STD = 1e-9
+
+
+def _correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation of two (M,) series; 0 when either is constant (``CONSTANT_STD``)."""
+    if a.std() <= CONSTANT_STD or b.std() <= CONSTANT_STD:
+        return 0.0
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def motion_correlations(gt: np.ndarray, est: np.ndarray) -> dict[str, float]:
+    """Does the estimate follow the motion frame by frame, or predict one constant step?
+
+    A constant step (a pose net whose output ignores its input, or the straight-ahead
+    baseline) can score a good snippet ATE, because snippet ATE fits a scale per snippet. So
+    beside the errors: the Pearson correlation, over all consecutive frame pairs, of ground
+    truth and estimate for the per-frame turn (``yaw_angle`` of ``T_{i+1}_i``) and for the
+    step length (``|t|``, scale-free). 1 follows the motion exactly; 0 for a constant.
+
+    Args:
+        gt, est: (N, 4, 4) ``T_world_cam`` on the same frames, N >= 2.
+
+    Returns:
+        ``{"yaw_corr": ..., "step_corr": ...}``.
+    """
+    _check_pair(gt, est, None)
+    if len(gt) < 2:
+        raise ValueError(f"need at least 2 frames for frame-to-frame motion, got {len(gt)}")
+    gt_steps, est_steps = relative_transforms(gt), relative_transforms(est)  # (N-1, 4, 4)
+    return {
+        "yaw_corr": _correlation(yaw_angle(gt_steps[:, :3, :3]), yaw_angle(est_steps[:, :3, :3])),
+        "step_corr": _correlation(
+            np.linalg.norm(gt_steps[:, :3, 3], axis=1), np.linalg.norm(est_steps[:, :3, 3], axis=1)
+        ),
+    }
+
+
 # Alignment -------------------------------------------------------------------------------
 
 

@@ -23,6 +23,7 @@ from pipeline.metrics import (
     eigen_depth_metrics,
     evaluate_odometry,
     garg_crop_mask,
+    motion_correlations,
     relative_pose_error,
     segment_bounds,
     segment_errors,
@@ -31,8 +32,9 @@ from pipeline.metrics import (
     snippet_positions,
     trajectory_distances,
     umeyama_alignment,
+    yaw_angle,
 )
-from pipeline.trajectory import read_trajectory
+from pipeline.trajectory import chain_relative_transforms, read_trajectory, relative_transforms
 
 RAD_TO_DEG = 180 / math.pi
 
@@ -399,3 +401,34 @@ def test_zero_motion_scores_the_gt_path_length_not_a_fitted_offset(kitti_odometr
     positions = snippet_positions(gt, 5)  # (S, 5, 3) in each snippet's first frame
     expected = np.sqrt(np.sum(positions**2, axis=(1, 2))) / 5
     np.testing.assert_allclose(snippet_ate(gt, zero, 5).errors, expected, rtol=1e-12)
+
+
+# Does the estimate follow the motion -------------------------------------------------------
+
+
+def test_yaw_angle_is_the_turn_about_the_camera_y_axis() -> None:
+    assert yaw_angle(yaw(0.3)) == pytest.approx(0.3)
+    assert yaw_angle(np.stack([yaw(-0.2), yaw(1.0)])) == pytest.approx([-0.2, 1.0])
+
+
+def test_motion_correlations_tell_a_motion_follower_from_a_constant_step(
+    kitti_odometry: Path,
+) -> None:
+    gt = read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:600]  # turns, speed changes
+    steps = relative_transforms(gt)  # (599, 4, 4) T_{i+1}_i
+    assert motion_correlations(gt, gt) == pytest.approx({"yaw_corr": 1.0, "step_corr": 1.0})
+    # Scale-free: a monocular estimate at a third of the metric scale follows it exactly.
+    small = steps.copy()
+    small[:, :3, 3] /= 3.0
+    assert motion_correlations(gt, chain_relative_transforms(small)) == pytest.approx(
+        {"yaw_corr": 1.0, "step_corr": 1.0}
+    )
+    # One constant step (a dead pose net, the straight-ahead baseline): no correlation at all.
+    constant = chain_relative_transforms(np.repeat(steps[:1], len(steps), axis=0))
+    assert motion_correlations(gt, constant) == {"yaw_corr": 0.0, "step_corr": 0.0}
+    # Turning the wrong way (a sign error in the rotation convention) shows as -1.
+    mirrored = steps.copy()
+    mirrored[:, :3, :3] = np.transpose(steps[:, :3, :3], (0, 2, 1))
+    assert motion_correlations(gt, chain_relative_transforms(mirrored))["yaw_corr"] < -0.99
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        motion_correlations(gt[:1], gt[:1])
