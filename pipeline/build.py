@@ -7,6 +7,7 @@ functions live here rather than in ``models/__init__.py``, which must not import
 from __future__ import annotations
 
 import functools
+import math
 from typing import TypeVar
 
 import torch
@@ -84,15 +85,16 @@ def build_optimizer(cfg: TrainConfig, model: SfMModel) -> torch.optim.Adam:
 
 
 def lr_factor(
-    step: int, *, steps_per_epoch: int, step_epochs: int, gamma: float, warmup_steps: int
+    step: int, *, steps_per_epoch: int, step_epochs: float, gamma: float, warmup_steps: int
 ) -> float:
     """Learning-rate multiplier after ``step`` optimiser steps.
 
-    ``gamma`` per ``step_epochs`` finished epochs (the paper's StepLR), times a linear warm-up
-    ``(step + 1) / warmup_steps`` over the first ``warmup_steps`` steps (so the first step is
-    taken at ``lr / warmup_steps``, never at 0).
+    ``gamma`` per ``step_epochs`` finished epochs (the paper's StepLR; a fractional
+    ``step_epochs`` decays within an epoch, every ``step_epochs * steps_per_epoch`` steps),
+    times a linear warm-up ``(step + 1) / warmup_steps`` over the first ``warmup_steps`` steps
+    (so the first step is taken at ``lr / warmup_steps``, never at 0).
     """
-    decay = gamma ** ((step // steps_per_epoch) // step_epochs)
+    decay = gamma ** math.floor(step / (steps_per_epoch * step_epochs))
     warmup = min(1.0, (step + 1) / warmup_steps) if warmup_steps > 0 else 1.0
     return decay * warmup
 

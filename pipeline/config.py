@@ -96,7 +96,9 @@ class OptimConfig:
     lr_depth: float = 1e-3  # Adam, paper section 4.2
     lr_pose: float = 5e-4
     betas: tuple[float, float] = (0.9, 0.999)
-    lr_step_epochs: int = 80  # StepLR: halve every 80 epochs
+    # StepLR: multiply by lr_gamma every this many epochs (paper: 80 of 200). Fractions are
+    # allowed, so that a run of a few epochs or a --max-steps budget keeps the schedule's shape.
+    lr_step_epochs: float = 80.0
     lr_gamma: float = 0.5
     # Linear learning-rate ramp from lr/warmup_steps to lr over the first optimiser steps (0:
     # none, the paper). Adam's first steps are its largest relative to the gradient's scale.
@@ -146,7 +148,7 @@ def cpu_preset() -> TrainConfig:
     The learning-rate schedule keeps the paper's shape (halve at 40 % of training); patch
     sides scale with the resolution automatically (32-40 px at 128x128).
 
-    Two departures from the paper, both measured on the learning benchmark's data (12
+    Departures from the paper, each measured on the learning benchmark's data (12
     synthetic worlds on KITTI paths, held-out worlds on 09/10, single-process probes of 2000
     steps, 2026-12-14; BENCHMARKS.md "learning"):
 

@@ -83,3 +83,16 @@ def test_lr_factor_is_the_product_of_warmup_and_decay() -> None:
     assert factor(30) == pytest.approx(0.125)
     no_warmup = functools.partial(factor, warmup_steps=0)
     assert no_warmup(0) == 1.0 and no_warmup(9) == 1.0 and no_warmup(10) == 0.5
+
+
+def test_a_fractional_step_epochs_decays_within_an_epoch() -> None:
+    """A --max-steps budget shorter than an epoch keeps the schedule's shape: halving at 40 %
+    and 80 % of a 1000-step run over 1382-step epochs is step_epochs = 400 / 1382."""
+    factor = functools.partial(
+        lr_factor, steps_per_epoch=1382, step_epochs=400 / 1382, gamma=0.5, warmup_steps=0
+    )
+    assert [factor(s) for s in (0, 399, 400, 799, 800, 999)] == [1, 1, 0.5, 0.5, 0.25, 0.25]
+    cfg = load_config("cpu", overrides=["optim.lr_step_epochs=0.5"])
+    assert cfg.optim.lr_step_epochs == 0.5
+    with pytest.raises(ValueError, match="lr_step_epochs must be > 0"):
+        load_config("cpu", overrides=["optim.lr_step_epochs=0"])
