@@ -164,18 +164,24 @@ def cpu_preset() -> TrainConfig:
       (48 training worlds: mean predicted |t| 3.6 and rotation 80-115 degrees per frame, then
       every warp left the image and all gradients were exactly zero for good). With the
       warm-up the same run stayed at |t| ~0.01, rotation < 1 degree, and depth took shape.
+    - GroupNorm between conv and ReLU in the pose towers (packnet's PoseNet; SfMLearner and
+      the paper have none): without it both towers of a 6000-step run ended with a layer whose
+      ReLUs were off for every input, so the pose net predicted one constant motion (its
+      biases) for every frame pair; that constant still scored 0.89x the straight-ahead
+      baseline's snippet ATE, which hid it. With GroupNorm the towers stay alive and the
+      predicted turns follow the true ones (per-frame yaw correlation ~0.5 by step 600).
     """
     return TrainConfig(
         preset="cpu",
         experiment_name="twostream-cpu",
         data=DataConfig(height=128, width=128),
         depth_net=DepthNetConfig(width_mult=0.5),
-        pose_net=PoseNetConfig(width_mult=0.5),
+        pose_net=PoseNetConfig(width_mult=0.5, group_norm=True),
         loss=LossConfig(smoothness_weight=1e-3),
         optim=OptimConfig(
             batch_size=4,
             epochs=20,
-            lr_step_epochs=8,
+            lr_step_epochs=8.0,
             lr_depth=2e-3,
             lr_pose=2e-3,
             warmup_steps=100,
@@ -340,9 +346,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             "augment.noise_patches: the smallest patch covers more than "
             "coverage[1]; no mask can satisfy the range"
         )
-    for name in ("batch_size", "epochs", "lr_step_epochs"):
+    for name in ("batch_size", "epochs"):
         if getattr(cfg.optim, name) < 1:
             problems.append(f"optim.{name} must be at least 1")
+    if not cfg.optim.lr_step_epochs > 0:
+        problems.append("optim.lr_step_epochs must be > 0")
     for name in ("warmup_steps", "grad_clip_norm", "collapse_patience"):
         if getattr(cfg.optim, name) < 0:
             problems.append(f"optim.{name} must be >= 0 (0: off)")
