@@ -19,9 +19,13 @@ job's "best", chosen without labels); the ablation (the paper's Table 4: two-str
 pose nets, each with and without the noise-patch augmentation, train and test side by side)
 ``--arm-steps`` for every arm alike (0 leaves it out); ``--sweep-steps`` runs the paper's
 augmentation sweep (coverage 10-80 %, patch sizes) on that, reduced, budget (0: no sweep).
+Every run halves its learning rates at 40 % and 80 % of its budget (``schedule_overrides``),
+the shape of the paper's schedule, which the preset's epoch-wise steps would not reach.
 
 Baselines, scored by the same code: zero motion; a constant straight-ahead step (strong under
-the per-snippet scale alignment of snippet ATE); a constant depth (median scaled).
+the per-snippet scale alignment of snippet ATE); a constant depth (median scaled). Beside the
+errors, the per-frame yaw and step-length correlations with the ground truth tell odometry
+from a constant motion (a pose net with dead towers scored 0.89x straight-ahead that way).
 
 The tables and a learning-curve figure are logged to a ``summary`` run of the experiment
 ``learning-benchmark`` (tracking store: ``$MLFLOW_TRACKING_URI``, else the project's default),
@@ -49,6 +53,7 @@ from ingest.sources import read_session
 from ingest.synthetic import SynthConfig, write_dataset
 from jobs.evaluate_model import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline import tracking
+from pipeline.config import load_config
 from pipeline.dataset import batches_per_epoch
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
 from pipeline.inference import load_model
@@ -63,6 +68,8 @@ TRAIN_PATHS, TEST_PATHS = ("00", "02", "05", "08"), ("09", "10")
 TEST_FRAMES = 1200  # KITTI 10 has 1201 frames, 09 has 1591
 TRAIN_WORLDS = 12
 SIZE = 128  # rendered and trained at SIZE x SIZE, the `cpu` preset's network input
+WORKERS = 2  # Ray Train workers of every run
+LR_STEP_SHARE = 0.4  # the learning rate halves every 40 % of a run (paper: 80 of 200 epochs)
 STRAIGHT_STEP = np.diag([1.0, 1.0, 1.0, 1.0])
 STRAIGHT_STEP[2, 3] = -1.0  # T_{t+1}_t of driving forward along +z: points move towards -z
 ARMS = {
@@ -127,10 +134,31 @@ class ArmRun:
     run_id: str
 
 
+def schedule_overrides(steps: int, shards: Path, overrides: list[str]) -> list[str]:
+    """The learning-rate steps of a run of ``steps`` at the paper's share of the run.
+
+    ``--max-steps`` cuts the preset's epochs short, so its StepLR (halve every 8 of 20
+    epochs, the paper's 80 of 200) would never act within a budget of a few epochs; here it
+    halves at 40 % and 80 % of every run instead, as the paper's schedule does over its 200
+    epochs. (Without the decay the last checkpoint is wherever lr 2e-3 left it.)
+    """
+    batch_size = load_config("cpu", overrides=overrides).optim.batch_size
+    per_epoch = epoch_steps(shards, workers=WORKERS, batch_size=batch_size)
+    return [f"optim.lr_step_epochs={LR_STEP_SHARE * steps / per_epoch!r}"]
+
+
+def epoch_steps(shards: Path, *, workers: int, batch_size: int) -> int:
+    """Optimiser steps per epoch of the training split of ``shards`` (global batch size)."""
+    summary = json.loads((shards / "summary.json").read_text())
+    return batches_per_epoch(
+        summary["samples_per_split"]["train"], world_size=workers, batch_size=batch_size // workers
+    )
+
+
 def train_arm(name: str, overrides: list[str], data: dict[str, Path], steps: int,
               root: Path, uri: str) -> ArmRun:  # fmt: skip
     """Run ``jobs/pretrain.py`` for one arm; return its final checkpoint and mlflow run."""
-    command = [sys.executable, str(REPO / "jobs" / "pretrain.py"), "--workers", "2",
+    command = [sys.executable, str(REPO / "jobs" / "pretrain.py"), "--workers", str(WORKERS),
                "--shards", str(data["shards"]), "--max-steps", str(steps), "--storage",
                str(root / "runs"), "--experiment", EXPERIMENT, "--data", "kitti",
                "--mlflow-uri", uri, "--run-name", f"{_slug(name)}-{steps}",
@@ -164,12 +192,10 @@ def reuse_arm(name: str, run_id: str, data: dict[str, Path], root: Path, uri: st
     run = client.get_run(run_id)
     if run.info.status != "FINISHED":
         raise ValueError(f"mlflow run {run_id} is {run.info.status}, not FINISHED")
-    summary = json.loads((data["shards"] / "summary.json").read_text())
-    workers = int(run.data.params["job.workers"])
-    expected = batches_per_epoch(
-        summary["samples_per_split"]["train"],
-        world_size=workers,
-        batch_size=int(run.data.params["optim.batch_size"]) // workers,
+    expected = epoch_steps(
+        data["shards"],
+        workers=int(run.data.params["job.workers"]),
+        batch_size=int(run.data.params["optim.batch_size"]),
     )
     epochs = client.get_metric_history(run_id, "epoch")
     first_epoch = min((m.step for m in epochs), default=None)
@@ -287,7 +313,15 @@ def _pose_verdict(label: str, model: dict[str, float], straight: dict[str, float
         f"test 5-frame ATE ({_cell(model, 'ate5_mean', 4)} m vs straight-ahead "
         f"{_cell(straight, 'ate5_mean', 4)} m, zero motion {_cell(zero, 'ate5_mean', 4)} m; "
         f"{model['ate5_mean'] / straight['ate5_mean']:.2f}x the straight-ahead error; r_rel "
-        f"{_cell(model, 'r_rel_snippet', 1)} vs {_cell(straight, 'r_rel_snippet', 1)} deg/100 m)."
+        f"{_cell(model, 'r_rel_snippet', 1)} vs {_cell(straight, 'r_rel_snippet', 1)} deg/100 m). "
+        + (
+            "Its predictions do not vary from frame to frame (yaw and step correlation 0): a "
+            "constant motion, not odometry."
+            if model["yaw_corr"] == 0.0 and model["step_corr"] == 0.0
+            else f"Per-frame turns follow the ground truth with correlation "
+            f"{_cell(model, 'yaw_corr', 2)}, step lengths with {_cell(model, 'step_corr', 2)} "
+            "(0: a constant motion)."
+        )
     )
 
 
@@ -297,6 +331,7 @@ def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] 
     return (
         f"| {name} | {steps} | {_cell(test, 'ate5_mean', 4)} | {_cell(test, 'ate3_mean', 4)} | "
         f"{_cell(test, 't_rel_snippet', 1)} | {_cell(test, 'r_rel_snippet', 2)} | "
+        f"{_cell(test, 'yaw_corr', 2)} | {_cell(test, 'step_corr', 2)} | "
         f"{_cell(test, 'depth_abs_rel')} | {_cell(test, 'depth_a1')} | {train_ate} | "
         f"{train_depth} |"
     )
@@ -304,9 +339,9 @@ def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] 
 
 HEADER = [
     "| model | steps | test ATE5 (m) | test ATE3 (m) | test t_rel % (snippet) | "
-    "test r_rel deg/100m (snippet) | test depth abs rel | test delta<1.25 | train ATE5 (m) | "
-    "train depth abs rel |",
-    "|---|---|---|---|---|---|---|---|---|---|",
+    "test r_rel deg/100m (snippet) | test yaw corr | test step corr | test depth abs rel | "
+    "test delta<1.25 | train ATE5 (m) | train depth abs rel |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|",
 ]
 
 
@@ -340,7 +375,8 @@ def benchmark_learning(
             return test, score_model(checkpoint, data["train"], train_names)
 
         def run(name: str, arm_overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
-            arm = train_arm(name, [*common, *arm_overrides], data, budget, root, uri)
+            schedule = schedule_overrides(budget, data["shards"], common)
+            arm = train_arm(name, [*schedule, *common, *arm_overrides], data, budget, root, uri)
             return (arm, *scores(arm.checkpoint))
 
         paper = "two-stream + patches (paper)"
@@ -365,7 +401,8 @@ def benchmark_learning(
         + ")"
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
-        + "; `cpu` preset (lr 2e-3, smoothness 1e-3"
+        + "; `cpu` preset (lr 2e-3 halved at 40 % and 80 % of each run, smoothness 1e-3, "
+        "GroupNorm in the pose towers"
         + "".join(f", {o}" for o in common)
         + f"), {size.train_worlds} "
         "training worlds, 2 Ray Train workers, batch 4, "
