@@ -137,21 +137,28 @@ def test_color_jitter_changes_network_inputs_not_loss_targets() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("two_stream", [True, False])
-def test_overfit_one_batch_halves_photometric_loss(two_stream: bool) -> None:
+@pytest.mark.parametrize(
+    ("two_stream", "group_norm", "lr"),
+    [(True, False, 5e-4), (False, False, 5e-4), (True, True, 2e-4)],
+)
+def test_overfit_one_batch_halves_photometric_loss(
+    two_stream: bool, group_norm: bool, lr: float
+) -> None:
     # 80 steps on one rendered (t-1, t, t+1) sample: the photometric loss can only fall by
     # more than half if gradients flow through depth, pose and the warp together. Noise
     # patches and jitter are off (they are regularisers, not part of what is being proven).
+    # With GroupNorm (the cpu preset's pose towers) the same step size moves the pose much
+    # further: at 5e-4 its translation overshoots on this single sample (loss 0.257 -> 0.226),
+    # at 2e-4 it fits (0.257 -> 0.045).
     cfg = small_config(
         f"pose_net.two_stream={str(two_stream).lower()}",
+        f"pose_net.group_norm={str(group_norm).lower()}",
         "augment.noise_patches.enabled=false",
         "augment.color_jitter.enabled=false",
         "depth_net.width_mult=0.5",
         "pose_net.width_mult=0.5",
     )
-    cfg = dataclasses.replace(
-        cfg, optim=dataclasses.replace(cfg.optim, lr_depth=5e-4, lr_pose=5e-4)
-    )
+    cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, lr_depth=lr, lr_pose=lr))
     torch.manual_seed(0)
     model = build_sfm_model(cfg)
     model.train()
