@@ -15,6 +15,13 @@
     for any depth representation.
 - Colour jitter (monodepth2 ranges): brightness, contrast, saturation factors and a hue
   rotation, one draw per sample shared by all its frames, applied with a probability.
+
+One augmentation is of the whole sample instead, loss images included: ``mirror_samples``
+flips every frame of a sample left-right and mirrors its intrinsics (monodepth2's flip with
+p = 0.5). The mirrored sample is the view of a mirrored world, as valid for self-supervision
+as the original, and the pose net then sees every turn also the other way round, so it cannot
+learn a preference for one turn direction from one-sided training scenes (right-hand traffic,
+street layouts).
 """
 
 from __future__ import annotations
@@ -23,6 +30,8 @@ import math
 from typing import NamedTuple
 
 import torch
+
+from models.geometry import flip_intrinsics
 
 # The patch loop stops after this many draws even if a mask has not reached its coverage.
 # With the paper's ranges a mask needs ~4-10 patches; the cap only guards against
@@ -226,3 +235,30 @@ def color_jitter(
     out = out.clamp(0.0, 1.0)
     apply = torch.rand(B, generator=generator, device=images.device) < spec.probability
     return torch.where(apply.view(B, 1, 1, 1, 1), out, images)
+
+
+def mirror_samples(
+    rgb_tgt: torch.Tensor,
+    rgb_ctx: torch.Tensor,
+    K: torch.Tensor,
+    probability: float,
+    *,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Flip each sample left-right (all its frames, and its intrinsics) with ``probability``.
+
+    Args:
+        rgb_tgt: (B, 3, H, W) target frames.
+        rgb_ctx: (B, N, 3, H, W) context frames.
+        K: (B, 3, 3) intrinsics at this resolution; flipped ones get ``cx -> W - 1 - cx``.
+        probability: per sample, in [0, 1].
+
+    Returns:
+        rgb_tgt, rgb_ctx and K with the drawn samples mirrored, and the (B,) bool draw.
+    """
+    B, W = rgb_tgt.shape[0], rgb_tgt.shape[-1]
+    flip = torch.rand(B, generator=generator, device=rgb_tgt.device) < probability  # (B,)
+    rgb_tgt = torch.where(flip[:, None, None, None], rgb_tgt.flip(-1), rgb_tgt)
+    rgb_ctx = torch.where(flip[:, None, None, None, None], rgb_ctx.flip(-1), rgb_ctx)
+    K = torch.where(flip[:, None, None], flip_intrinsics(K, W), K)
+    return rgb_tgt, rgb_ctx, K, flip

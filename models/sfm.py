@@ -26,7 +26,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from models.augment import ColorJitterSpec, NoisePatchSpec, apply_noise_patches, color_jitter
+from models.augment import (
+    ColorJitterSpec,
+    NoisePatchSpec,
+    apply_noise_patches,
+    color_jitter,
+    mirror_samples,
+)
 from models.depth_net import DispMapping, DispNet, disp_to_inv_depth, normalize_image
 from models.geometry import invert_transform, pose_vec_to_transform, warp_image
 from models.losses import LossTerms, multiscale_loss
@@ -60,6 +66,8 @@ class SfMModel(nn.Module):
         padding_mode: ``grid_sample`` padding of the warp.
         noise_patches: sparsity augmentation of the pose inputs in training, or None.
         color_jitter: jitter of the network inputs in training, or None.
+        mirror_probability: per-sample probability of mirroring the whole sample left-right
+            in training (``models.augment.mirror_samples``); 0 draws nothing.
     """
 
     def __init__(
@@ -81,6 +89,7 @@ class SfMModel(nn.Module):
         padding_mode: str = "border",
         noise_patches: NoisePatchSpec | None = None,
         color_jitter: ColorJitterSpec | None = None,
+        mirror_probability: float = 0.0,
     ) -> None:
         super().__init__()
         if any(offset == 0 for offset in context_offsets):
@@ -101,6 +110,9 @@ class SfMModel(nn.Module):
         self.padding_mode = padding_mode
         self.noise_patches = noise_patches
         self.color_jitter = color_jitter
+        if not 0.0 <= mirror_probability <= 1.0:
+            raise ValueError(f"mirror_probability must be in [0, 1], got {mirror_probability}")
+        self.mirror_probability = mirror_probability
 
     def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
         """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
@@ -175,6 +187,11 @@ class SfMModel(nn.Module):
         N = rgb_ctx.shape[1]
         if len(self.context_offsets) != N:
             raise ValueError(f"expected {len(self.context_offsets)} context frames, got {N}")
+        if self.training and self.mirror_probability > 0:
+            # No draw at probability 0, so runs without mirroring keep their random streams.
+            rgb_tgt, rgb_ctx, K, _ = mirror_samples(
+                rgb_tgt, rgb_ctx, K, self.mirror_probability, generator=generator
+            )
         net_tgt, net_ctx = self.network_inputs(rgb_tgt, rgb_ctx, generator)
         disps, T_ctx_tgt = self.predict_geometry(net_tgt, net_ctx, generator)
         loss, depth, warped = self.objective(rgb_tgt, rgb_ctx, K, disps, T_ctx_tgt, generator)

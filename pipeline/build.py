@@ -68,6 +68,7 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
         padding_mode=loss.padding_mode,
         noise_patches=augmentation_spec(cfg.augment.noise_patches, NoisePatchSpec),
         color_jitter=augmentation_spec(cfg.augment.color_jitter, ColorJitterSpec),
+        mirror_probability=cfg.augment.mirror_probability,
     )
 
 

@@ -87,6 +87,9 @@ class ColorJitterConfig:
 class AugmentConfig:
     noise_patches: NoisePatchConfig = field(default_factory=NoisePatchConfig)
     color_jitter: ColorJitterConfig = field(default_factory=ColorJitterConfig)
+    # Mirror whole samples left-right, loss images and intrinsics too (monodepth2: 0.5); the
+    # paper does not say, so 0 (off) in both presets.
+    mirror_probability: float = 0.0
 
 
 @dataclass(**_FROZEN)
@@ -346,6 +349,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             "augment.noise_patches: the smallest patch covers more than "
             "coverage[1]; no mask can satisfy the range"
         )
+    if not 0.0 <= cfg.augment.mirror_probability <= 1.0:
+        problems.append("augment.mirror_probability must be in [0, 1]")
     for name in ("batch_size", "epochs"):
         if getattr(cfg.optim, name) < 1:
             problems.append(f"optim.{name} must be at least 1")

@@ -1,10 +1,11 @@
-"""Noise patches (paper section 3.4) and colour jitter."""
+"""Noise patches (paper section 3.4), colour jitter and the whole-sample mirror."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
 import torch
+from helpers import make_K
 
 from models.augment import (
     ColorJitterSpec,
@@ -12,6 +13,7 @@ from models.augment import (
     apply_noise_patches,
     color_jitter,
     draw_squares,
+    mirror_samples,
     patch_side_range,
     sample_patch_masks,
 )
@@ -104,3 +106,25 @@ def test_color_jitter_identity_at_zero_strength() -> None:
     spec = ColorJitterSpec(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0, probability=1.0)
     images = torch.rand(2, 3, 3, 8, 8)
     torch.testing.assert_close(color_jitter(images, spec), images, atol=1e-5, rtol=0)
+
+
+def test_mirror_samples_flips_every_frame_and_the_intrinsics_of_the_drawn_samples() -> None:
+    B, N, H, W = 64, 2, 6, 10
+    tgt, ctx = torch.rand(B, 3, H, W), torch.rand(B, N, 3, H, W)
+    K = make_K(H, W, B)
+    K[:, 0, 2] = torch.linspace(3.0, 5.0, B)  # off-centre principal points: cx must move
+    out_tgt, out_ctx, out_K, flip = mirror_samples(
+        tgt, ctx, K, 0.5, generator=torch.Generator().manual_seed(0)
+    )
+    assert 16 < int(flip.sum()) < 48  # about half of 64
+    for i in range(B):
+        if flip[i]:
+            assert torch.equal(out_tgt[i], tgt[i].flip(-1))
+            assert torch.equal(out_ctx[i], ctx[i].flip(-1))  # the same for every frame
+            assert float(out_K[i, 0, 2]) == float(W - 1 - K[i, 0, 2])
+            assert torch.equal(out_K[i, 1:], K[i, 1:]) and out_K[i, 0, 0] == K[i, 0, 0]
+        else:
+            assert torch.equal(out_tgt[i], tgt[i]) and torch.equal(out_ctx[i], ctx[i])
+            assert torch.equal(out_K[i], K[i])
+    assert not mirror_samples(tgt, ctx, K, 0.0)[3].any()
+    assert mirror_samples(tgt, ctx, K, 1.0)[3].all()
