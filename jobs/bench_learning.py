@@ -220,7 +220,9 @@ def _slug(name: str) -> str:
     return "".join(c if c.isalnum() else "-" for c in name.lower()).strip("-")
 
 
-def score_model(checkpoint: str, root: Path, names: list[str] | None = None) -> dict[str, float]:
+def score_model(
+    checkpoint: str, root: Path, names: list[str] | None = None, *, mirror_average: bool = False
+) -> dict[str, float]:
     model, cfg = load_model(checkpoint)
     results = [
         evaluate_sequence(
@@ -230,6 +232,7 @@ def score_model(checkpoint: str, root: Path, names: list[str] | None = None) -> 
             map(eval_frame, read_session(ref, jpeg_quality=JPEG_QUALITY)),
             batch_size=16,
             depth_crop="none",
+            mirror_average=mirror_average,
         )
         for ref in sequence_refs("kitti-odometry", str(root), names or [])
     ]
@@ -337,6 +340,8 @@ def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] 
     )
 
 
+MIRRORED = "mirror-averaged pose at test time"  # SfMModel.predict_pose(mirror_average=True)
+
 HEADER = [
     "| model | steps | test ATE5 (m) | test ATE3 (m) | test t_rel % (snippet) | "
     "test r_rel deg/100m (snippet) | test yaw corr | test step corr | test depth abs rel | "
@@ -370,9 +375,12 @@ def benchmark_learning(
         size = data_size(quick, train_worlds or TRAIN_WORLDS)
         data = make_data(root, size)
 
-        def scores(checkpoint: str) -> tuple[dict, dict]:
-            test = score_model(checkpoint, data["test"])
-            return test, score_model(checkpoint, data["train"], train_names)
+        def scores(checkpoint: str, mirror_average: bool = False) -> tuple[dict, dict]:
+            test = score_model(checkpoint, data["test"], mirror_average=mirror_average)
+            train = score_model(
+                checkpoint, data["train"], train_names, mirror_average=mirror_average
+            )
+            return test, train
 
         def run(name: str, arm_overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
             schedule = schedule_overrides(budget, data["shards"], common)
@@ -388,6 +396,7 @@ def benchmark_learning(
             main = run(paper, ARMS[paper], main_steps)
         main_best = main if main[0].best_checkpoint == main[0].checkpoint else (
             main[0], *scores(main[0].best_checkpoint))  # fmt: skip
+        main_mirrored = (main[0], *scores(main[0].checkpoint, mirror_average=True))
         ablation = [run(n, o, arm_steps) for n, o in ARMS.items()] if arm_steps > 0 else []
         swept = [run(n, o, sweep_steps) for n, o in SWEEP.items()] if sweep_steps > 0 else []
         baselines = score_baselines(data["test"])
@@ -402,7 +411,7 @@ def benchmark_learning(
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
         + "; `cpu` preset (lr 2e-3 halved at 40 % and 80 % of each run, smoothness 1e-3, "
-        "GroupNorm in the pose towers"
+        "GroupNorm in the pose towers, whole-sample mirror p = 0.5"
         + "".join(f", {o}" for o in common)
         + f"), {size.train_worlds} "
         "training worlds, 2 Ray Train workers, batch 4, "
@@ -419,6 +428,7 @@ def benchmark_learning(
         *HEADER,
         _row(f"**{main[0].name}**, last", str(main_steps), main[1], main[2]),
     ]
+    lines.append(_row(f"{main[0].name}, last, {MIRRORED}", str(main_steps), *main_mirrored[1:]))
     if main_best is not main:
         lines.append(
             _row(f"{main[0].name}, best val loss", f"<={main_steps}", main_best[1], main_best[2])
@@ -433,7 +443,7 @@ def benchmark_learning(
         lines += [_row(arm.name, str(arm.steps), test, train) for arm, test, train in swept]
 
     straight, zero = baselines["constant straight-ahead"], baselines["zero motion"]
-    verdicts = [("last checkpoint", main[1])]
+    verdicts = [("last checkpoint", main[1]), (f"last checkpoint, {MIRRORED}", main_mirrored[1])]
     if main_best is not main:
         verdicts.append(("best-validation-loss checkpoint", main_best[1]))
     lines.append("")
@@ -453,17 +463,18 @@ def benchmark_learning(
     ]
     table = "\n".join(lines)
     plot_curves(runs, uri, CURVES_PNG)
-    _log_summary(uri, table, runs, main, ablation + swept, baselines)
+    _log_summary(uri, table, runs, [("main", main), ("main_mirrored", main_mirrored)],
+                 ablation + swept, baselines)  # fmt: skip
     return table
 
 
-def _log_summary(uri: str, table: str, runs: list[ArmRun], main: tuple, arms: list[tuple],
+def _log_summary(uri: str, table: str, runs: list[ArmRun], mains: list[tuple], arms: list[tuple],
                  baselines: dict[str, dict[str, float]]) -> None:  # fmt: skip
     """The tables, the figure and every score as one mlflow run beside the training runs."""
     tracker = tracking.Tracker(uri)
     tracker.start(EXPERIMENT, run_name="summary", tags={"benchmark": "learning"})
     metrics = {}
-    for prefix, (arm, test, _) in [("main", main)] + [(_slug(a[0].name), a) for a in arms]:
+    for prefix, (arm, test, _) in mains + [(_slug(a[0].name), a) for a in arms]:
         for key in ("ate5_mean", "ate3_mean", "depth_abs_rel", "depth_a1"):
             if key in test and not math.isnan(test[key]):
                 metrics[f"{prefix}.{arm.steps}.test_{key}"] = test[key]

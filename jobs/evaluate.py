@@ -86,6 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="garg",
         help="crop for depth metrics: garg (KITTI LiDAR convention) or none (full frame)",
     )
+    model.add_argument(
+        "--mirror-average",
+        action="store_true",
+        help="average each motion with the mirrored frame pair's (a second pose-net pass)",
+    )
     model.add_argument("--out", type=Path, default=None, help="output folder (default data/eval)")
     model.add_argument("--mlflow-uri", default=None, help="default: $MLFLOW_TRACKING_URI/local")
     model.add_argument("--no-mlflow", action="store_true", help="log no evaluation run")

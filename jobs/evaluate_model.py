@@ -134,6 +134,7 @@ def evaluate_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
                         batch_size=args.batch,
                         depth_crop=args.depth_crop,
                         on_progress=_progress(ref.name),
+                        mirror_average=args.mirror_average,
                     )
                 )
             except ValueError as error:
@@ -160,7 +161,13 @@ def _log(uri, args, checkpoint, results, files, table, source: str, root: str) -
         tags["model_experiment"] = checkpoint.run["experiment_name"]
     run_id = tracker.start(EXPERIMENT, run_name=f"eval-{Path(args.run).name[:24]}", tags=tags)
     try:
-        tracker.log_params({"sequences": [r.name for r in results], "depth_crop": args.depth_crop})
+        tracker.log_params(
+            {
+                "sequences": [r.name for r in results],
+                "depth_crop": args.depth_crop,
+                "mirror_average": args.mirror_average,
+            }
+        )
         for result in results:
             tracker.log_metrics(
                 {f"{result.name}/{key}": value for key, value in result.metrics().items()}, step=0

@@ -336,6 +336,26 @@ def flip_intrinsics(K: torch.Tensor, width: int) -> torch.Tensor:
     return K
 
 
+# Signs of ``[tx, ty, tz, rx, ry, rz]`` under the left-right mirror ``M = diag(-1, 1, 1)``.
+MIRROR_POSE_SIGNS = (-1.0, 1.0, 1.0, 1.0, -1.0, -1.0)
+
+
+def mirror_pose_vec(pose_vec: torch.Tensor) -> torch.Tensor:
+    """The motion ``M T M`` that a left-right mirrored camera sees, ``M = diag(-1, 1, 1)``.
+
+    Conjugating by M keeps a rotation about x and reverses those about y and z, whatever the
+    Euler order, so ``pose_vec_to_transform(mirror_pose_vec(v))`` equals
+    ``M @ pose_vec_to_transform(v) @ M`` exactly; the map is its own inverse.
+
+    Args:
+        pose_vec: (B, 6) ``[tx, ty, tz, rx, ry, rz]``.
+
+    Returns:
+        (B, 6) the mirrored motion: tx, ry and rz negated.
+    """
+    return pose_vec * pose_vec.new_tensor(MIRROR_POSE_SIGNS)
+
+
 def resize_with_intrinsics(
     image: torch.Tensor, K: torch.Tensor, size: tuple[int, int]
 ) -> tuple[torch.Tensor, torch.Tensor]:

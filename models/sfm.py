@@ -34,7 +34,12 @@ from models.augment import (
     mirror_samples,
 )
 from models.depth_net import DispMapping, DispNet, disp_to_inv_depth, normalize_image
-from models.geometry import invert_transform, pose_vec_to_transform, warp_image
+from models.geometry import (
+    invert_transform,
+    mirror_pose_vec,
+    pose_vec_to_transform,
+    warp_image,
+)
 from models.losses import LossTerms, multiscale_loss
 from models.pose_net import DepthInput, PoseNet, depth_stream_input
 
@@ -159,11 +164,38 @@ class SfMModel(nn.Module):
         disp_first: torch.Tensor | None = None,
         disp_second: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
+        *,
+        mirror_average: bool = False,
     ) -> torch.Tensor:
-        """``T_second_first`` (B, 4, 4) for temporally ordered frames (B, 3, H, W) in [0, 1]."""
+        """``T_second_first`` (B, 4, 4) for temporally ordered frames (B, 3, H, W) in [0, 1].
+
+        ``mirror_average`` (inference): average the pose vector with the prediction for the
+        left-right mirrored pair (images and disparities flipped), mirrored back. The true
+        motion of the mirrored pair is exactly the mirrored motion, so a net free of left-right
+        preferences answers the same both ways, and one that learned a turn or sideways
+        preference from the streets it saw (right-hand traffic, parking on the right) has it
+        cancelled. Best with ``augment.mirror_probability > 0`` in training, which puts
+        mirrored streets in distribution. Costs a second pose-net pass.
+        """
+        pose_vec = self._pose_vec(rgb_first, rgb_second, disp_first, disp_second, generator)
+        if mirror_average:
+            flipped = [None if x is None else x.flip(-1) for x in (disp_first, disp_second)]
+            mirrored = self._pose_vec(rgb_first.flip(-1), rgb_second.flip(-1), *flipped, generator)
+            pose_vec = 0.5 * (pose_vec + mirror_pose_vec(mirrored))
+        return pose_vec_to_transform(pose_vec)
+
+    def _pose_vec(
+        self,
+        rgb_first: torch.Tensor,
+        rgb_second: torch.Tensor,
+        disp_first: torch.Tensor | None,
+        disp_second: torch.Tensor | None,
+        generator: torch.Generator | None,
+    ) -> torch.Tensor:
+        """(B, 6) pose-net output for one ordered pair (see ``predict_pose``)."""
         rgb_a, depth_a = self.pose_stream_inputs(rgb_first, disp_first, generator)
         rgb_b, depth_b = self.pose_stream_inputs(rgb_second, disp_second, generator)
-        return pose_vec_to_transform(self.pose_net(rgb_a, rgb_b, depth_a, depth_b))
+        return self.pose_net(rgb_a, rgb_b, depth_a, depth_b)
 
     def forward(
         self,

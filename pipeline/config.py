@@ -88,7 +88,7 @@ class AugmentConfig:
     noise_patches: NoisePatchConfig = field(default_factory=NoisePatchConfig)
     color_jitter: ColorJitterConfig = field(default_factory=ColorJitterConfig)
     # Mirror whole samples left-right, loss images and intrinsics too (monodepth2: 0.5); the
-    # paper does not say, so 0 (off) in both presets.
+    # paper does not say, so 0 (off) in the paper preset; 0.5 in the cpu preset.
     mirror_probability: float = 0.0
 
 
@@ -173,6 +173,14 @@ def cpu_preset() -> TrainConfig:
       biases) for every frame pair; that constant still scored 0.89x the straight-ahead
       baseline's snippet ATE, which hid it. With GroupNorm the towers stay alive and the
       predicted turns follow the true ones (per-frame yaw correlation ~0.5 by step 600).
+    - Whole-sample mirror with probability 0.5 (monodepth2; the paper is silent): the
+      synthetic streets, like real ones, are not left-right symmetric (right-hand traffic,
+      parking mostly on the right), and without the mirror the pose net learned a turn
+      preference: on held-out worlds its per-frame yaw was biased by -0.3 deg, and for
+      mirrored frame pairs of a training world it predicted the wrong turn direction (mean
+      yaw +0.9 deg where the truth was -0.6). With the mirror a 1500-step probe ended at
+      held-out 5-frame ATE 0.032 m against 0.035 without, improving steadily where the run
+      without it swung between 0.031 and 0.049.
     """
     return TrainConfig(
         preset="cpu",
@@ -181,6 +189,7 @@ def cpu_preset() -> TrainConfig:
         depth_net=DepthNetConfig(width_mult=0.5),
         pose_net=PoseNetConfig(width_mult=0.5, group_norm=True),
         loss=LossConfig(smoothness_weight=1e-3),
+        augment=AugmentConfig(mirror_probability=0.5),
         optim=OptimConfig(
             batch_size=4,
             epochs=20,

@@ -93,6 +93,7 @@ def evaluate_sequence(
     depth_crop: DepthCrop = "garg",
     depth_samples: int = 3,
     on_progress: Callable[[int], None] | None = None,
+    mirror_average: bool = False,
 ) -> SequenceEvaluation:
     """Predict and score one sequence (see the module docstring)."""
     size = (cfg.data.width, cfg.data.height)
@@ -126,7 +127,12 @@ def evaluate_sequence(
             samples.append((images.pop(index), predicted, gt))
 
     prediction = predict_sequence(
-        model, frames(), batch_size=batch_size, on_depth=on_depth, on_progress=on_progress
+        model,
+        frames(),
+        batch_size=batch_size,
+        on_depth=on_depth,
+        on_progress=on_progress,
+        mirror_average=mirror_average,
     )
     result = score_trajectory(
         name, np.stack(poses), prediction.T_next_prev, stamps, frames_per_s=prediction.frames_per_s

@@ -99,6 +99,7 @@ def predict_sequence(
     batch_size: int = DEFAULT_BATCH,
     on_depth: Callable[[int, np.ndarray], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
+    mirror_average: bool = False,
 ) -> SequencePrediction:
     """Pairwise motion of consecutive frames (and optionally every frame's depth).
 
@@ -108,6 +109,7 @@ def predict_sequence(
         batch_size: frames per network pass.
         on_depth: called with (frame index, (H, W) depth in network units) for every frame.
         on_progress: called with the number of frames done after every chunk.
+        mirror_average: average each motion with the mirrored pair's (``SfMModel.predict_pose``).
 
     Raises:
         ValueError: fewer than 2 frames.
@@ -142,6 +144,7 @@ def predict_sequence(
                     seconds,
                     disp_firsts if two_stream else None,
                     disp_seconds if two_stream else None,
+                    mirror_average=mirror_average,
                 )
             )
         last_image = images[-1:]

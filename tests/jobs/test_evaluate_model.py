@@ -81,13 +81,14 @@ def test_a_run_id_is_evaluated_and_logged_as_a_linked_run(kitti: Path, tmp_path:
 
     result = _evaluate(
         "--run", model_run, "--kitti-odometry", str(kitti), "--out", str(tmp_path / "eval"),
-        "--mlflow-uri", uri,
+        "--mlflow-uri", uri, "--mirror-average",
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     client = MlflowClient(tracking_uri=uri)
     evaluation_id = client.get_run(model_run).data.tags["evaluated_by"]
     evaluation = client.get_run(evaluation_id)
     assert evaluation.data.tags["model_run_id"] == model_run
+    assert evaluation.data.params["mirror_average"] == "True"
     for sequence in ("00", "01"):  # all sequences by default
         assert np.isfinite(evaluation.data.metrics[f"{sequence}/ate5_mean"])
         names = {a.path for a in client.list_artifacts(evaluation_id, sequence)}

@@ -19,6 +19,7 @@ from models.geometry import (
     flip_intrinsics,
     invert_transform,
     make_transform,
+    mirror_pose_vec,
     pixel_grid,
     pixels_to_sampling_grid,
     pose_vec_to_transform,
@@ -346,3 +347,21 @@ def test_crop_and_flip_intrinsics() -> None:
     fu, fv = centroid(flipped)
     assert abs(fu - float(flipped_pixel[0, 0, 0])) < 1e-3
     assert abs(fv - float(flipped_pixel[0, 1, 0])) < 1e-3
+
+
+def test_mirror_pose_vec_is_the_motion_seen_through_a_mirror() -> None:
+    """M T M, M = diag(-1, 1, 1): the same map a mirrored image pair's true motion follows."""
+    torch.manual_seed(0)
+    pose_vec = torch.randn(16, 6, dtype=torch.float64) * 0.3
+    M = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=torch.float64))
+    expected = M @ pose_vec_to_transform(pose_vec) @ M
+    torch.testing.assert_close(pose_vec_to_transform(mirror_pose_vec(pose_vec)), expected)
+    torch.testing.assert_close(mirror_pose_vec(mirror_pose_vec(pose_vec)), pose_vec)
+    # The mirrored motion moves mirrored points: M T M (M p) = M (T p).
+    points = torch.randn(16, 3, 5, dtype=torch.float64)
+    moved = transform_points(pose_vec_to_transform(pose_vec), points)
+    mirror3 = M[:3, :3]
+    torch.testing.assert_close(
+        transform_points(pose_vec_to_transform(mirror_pose_vec(pose_vec)), mirror3 @ points),
+        mirror3 @ moved,
+    )

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from helpers import make_K, wall_and_ground_triplet
 
-from models.geometry import invert_transform
+from models.geometry import invert_transform, mirror_pose_vec, transform_to_pose_vec
 from models.losses import LossTerms, multiscale_loss
 from models.sfm import SfMModel, SfMOutput
 from pipeline.build import build_optimizer, build_sfm_model
@@ -17,9 +17,10 @@ from pipeline.config import TrainConfig, load_config
 
 
 def small_config(*overrides: str) -> TrainConfig:
-    return load_config(
-        "cpu", overrides=["depth_net.width_mult=0.25", "pose_net.width_mult=0.25", *overrides]
-    )
+    """The cpu preset at quarter width, whole-sample mirror off unless asked for: the tests
+    here compare a training forward with the recomputed objective of the same sample."""
+    base = ["depth_net.width_mult=0.25", "pose_net.width_mult=0.25"]
+    return load_config("cpu", overrides=[*base, "augment.mirror_probability=0", *overrides])
 
 
 @pytest.mark.parametrize("two_stream", [True, False])
@@ -212,3 +213,31 @@ def test_mirroring_trains_on_the_flipped_sample_and_never_acts_in_eval() -> None
         in_eval = mirrored.eval()(tgt, ctx, K)
         plain_eval = plain.eval()(tgt, ctx, K)
     torch.testing.assert_close(in_eval.loss.total, plain_eval.loss.total, rtol=1e-6, atol=0)
+
+
+@pytest.mark.parametrize("two_stream", [True, False])
+def test_mirror_averaged_pose_is_exactly_mirror_equivariant(two_stream: bool) -> None:
+    """With mirror averaging, the motion of a flipped pair is the mirrored motion, for any
+    weights; without it an untrained net is not equivariant (so the check has teeth)."""
+    model = build_sfm_model(small_config(f"pose_net.two_stream={str(two_stream).lower()}"))
+    model.eval()
+    torch.manual_seed(3)
+    first, second = torch.rand(2, 3, 64, 64), torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        disps = [model.depth_net(x)[0] if two_stream else None for x in (first, second)]
+        flipped = [None if d is None else d.flip(-1) for d in disps]
+
+        def pose(a, b, d, mirror_average):  # (B, 6)
+            return transform_to_pose_vec(
+                model.predict_pose(a, b, *d, mirror_average=mirror_average)
+            )
+
+        plain = pose(first, second, disps, False)
+        plain_flipped = pose(first.flip(-1), second.flip(-1), flipped, False)
+        averaged = pose(first, second, disps, True)
+        averaged_flipped = pose(first.flip(-1), second.flip(-1), flipped, True)
+    torch.testing.assert_close(averaged_flipped, mirror_pose_vec(averaged), atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        averaged, (plain + mirror_pose_vec(plain_flipped)) / 2, atol=1e-6, rtol=0
+    )
+    assert (plain_flipped - mirror_pose_vec(plain)).abs().max() > 1e-4
