@@ -33,12 +33,14 @@ import platform
 import re
 import shlex
 import statistics
+import subprocess
 import time
 from collections.abc import Callable
 
 import torch
 
-BENCHMARKS_MD = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
+REPO = Path(__file__).resolve().parents[1]
+BENCHMARKS_MD = REPO / "BENCHMARKS.md"
 HEADER = "# Benchmarks\n\nEvery section is written by `jobs/benchmark.py`; its command is given.\n"
 
 
@@ -61,14 +63,47 @@ def machine_line() -> str:
     )
 
 
+# Where the code a benchmark measures lives (data, docs and BENCHMARKS.md itself do not count).
+CODE_DIRS = ("models", "pipeline", "ingest", "jobs", "infra", "pyproject.toml")
+
+
+def code_line(repo: Path = REPO) -> str:
+    """The commit being measured, marked when tracked code differs from it."""
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", *args], capture_output=True, text=True, cwd=repo, timeout=10, check=True
+        ).stdout.strip()
+
+    try:
+        commit = git("rev-parse", "HEAD")[:12]
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", *CODE_DIRS)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown (not a git checkout)"
+    return f"{commit} with uncommitted changes" if changed else commit
+
+
 def write_section(
-    name: str, title: str, body: str, command: str, path: Path = BENCHMARKS_MD
+    name: str,
+    title: str,
+    body: str,
+    command: str,
+    path: Path = BENCHMARKS_MD,
+    *,
+    code_at_start: str | None = None,
 ) -> None:
-    """Replace (or append) the section ``name`` of BENCHMARKS.md."""
+    """Replace (or append) the section ``name`` of BENCHMARKS.md.
+
+    ``code_at_start``: ``code_line()`` when the measurement began; a long benchmark's
+    subprocesses import the code as it is when they start, so a change in between is named.
+    """
     today = datetime.date.today().isoformat()
+    code = code_line()
+    if code_at_start is not None and code_at_start != code:
+        code = f"{code_at_start}, but the code changed during the run (now {code})"
     section = (
         f"<!-- bench:{name} -->\n## {title}\n\n"
-        f"Command: `{command}`  \nMeasured {today} on {machine_line()}.\n\n"
+        f"Command: `{command}`  \nMeasured {today} on {machine_line()}; code {code}.\n\n"
         f"{body.strip()}\n<!-- /bench:{name} -->"
     )
     text = path.read_text() if path.exists() else HEADER
@@ -135,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    code_at_start = code_line()
 
     if args.name == "model":
         from jobs.bench_model import benchmark_model
@@ -193,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         title, body = "Distributed training throughput (train)", benchmark_train(args.quick)
     print(body)
     if not args.no_write:
-        write_section(args.name, title, body, command)
+        write_section(args.name, title, body, command, code_at_start=code_at_start)
         print(f"\nwritten to {BENCHMARKS_MD}")
     return 0
 
