@@ -143,10 +143,28 @@ def input_gradient_norms(sfm: SfMModel) -> dict[str, torch.Tensor]:
     whose remaining biases still get gradient and so hide it from the network's norm.
     """
     return {
-        f"grad_norm_{name}_{stream}_input": _grad_norm(layer)
+        input_gradient_key(name, stream): _grad_norm(layer)
         for name in NETWORKS
         for stream, layer in getattr(sfm, name).input_layers().items()
     }
+
+
+_INPUT_SUFFIX = "_input"
+
+
+def input_gradient_key(network: str, stream: str) -> str:
+    """The terms key of one input stream's first-layer gradient norm."""
+    return f"grad_norm_{network}_{stream}{_INPUT_SUFFIX}"
+
+
+def split_input_gradient_key(key: str) -> tuple[str, str] | None:
+    """``(network, stream)`` of an ``input_gradient_key``; None for any other key."""
+    for network in NETWORKS:
+        prefix = input_gradient_key(network, "").removesuffix(_INPUT_SUFFIX)
+        stream = key.removeprefix(prefix).removesuffix(_INPUT_SUFFIX)
+        if stream and key == input_gradient_key(network, stream):
+            return network, stream
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,14 +252,13 @@ class CollapseWatch:
                 "lower optim.lr_depth / optim.lr_pose or raise optim.warmup_steps"
             )
         for key, value in terms.items():
-            if not (key.startswith("grad_norm_") and key.endswith("_input")):
+            stream_of = split_input_gradient_key(key)
+            if stream_of is None:
                 continue
             zero = value == 0.0
             self.zero_steps[key] = self.zero_steps.get(key, 0) + 1 if zero else 0
             if self.patience and self.zero_steps[key] >= self.patience:
-                network, _, stream = (
-                    key.removeprefix("grad_norm_").removesuffix("_input").rpartition("_")
-                )
+                network, stream = stream_of
                 raise TrainingCollapsedError(
                     f"step {step}: no gradient has reached the {network}'s {stream} input layer "
                     f"for {self.zero_steps[key]} steps: its output no longer depends on that "

@@ -11,7 +11,13 @@ from helpers import make_K
 from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
-from pipeline.train_loop import CollapseWatch, TrainingCollapsedError, train_step
+from pipeline.train_loop import (
+    CollapseWatch,
+    TrainingCollapsedError,
+    input_gradient_key,
+    split_input_gradient_key,
+    train_step,
+)
 
 TINY = ["depth_net.width_mult=0.25", "pose_net.width_mult=0.25", "data.height=48", "data.width=64"]
 
@@ -137,3 +143,11 @@ def test_a_dead_pose_tower_outputs_a_constant_and_only_its_input_gradient_shows_
     assert terms["grad_norm_depth_net_image_input"] > 0.0
     with pytest.raises(TrainingCollapsedError, match=r"pose_net's rgb input layer .*group_norm"):
         CollapseWatch(patience=1).observe(1, terms)
+
+
+def test_input_gradient_keys_round_trip_and_other_keys_are_not_streams() -> None:
+    for network, stream in (("depth_net", "image"), ("pose_net", "rgb"), ("pose_net", "depth")):
+        key = input_gradient_key(network, stream)
+        assert split_input_gradient_key(key) == (network, stream)
+    for other in ("grad_norm", "grad_norm_pose_net", "loss", "grad_norm_pose_net_input"):
+        assert split_input_gradient_key(other) is None
