@@ -58,7 +58,7 @@ from pipeline.dataset import batches_per_epoch
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
 from pipeline.inference import load_model
 from pipeline.job_output import job_result
-from pipeline.metrics import depth_errors, format_metric
+from pipeline.metrics import STRAIGHT_AHEAD_STEP, depth_errors, format_metric
 
 REPO = Path(__file__).resolve().parents[1]
 CURVES_PNG = REPO / "docs" / "learning_curves.png"
@@ -70,8 +70,6 @@ TRAIN_WORLDS = 12
 SIZE = 128  # rendered and trained at SIZE x SIZE, the `cpu` preset's network input
 WORKERS = 2  # Ray Train workers of every run
 LR_STEP_SHARE = 0.4  # the learning rate halves every 40 % of a run (paper: 80 of 200 epochs)
-STRAIGHT_STEP = np.diag([1.0, 1.0, 1.0, 1.0])
-STRAIGHT_STEP[2, 3] = -1.0  # T_{t+1}_t of driving forward along +z: points move towards -z
 ARMS = {
     "two-stream + patches (paper)": [],
     "two-stream, no patches": ["augment.noise_patches.enabled=false"],
@@ -244,7 +242,7 @@ def score_baselines(root: Path, names: list[str] | None = None) -> dict[str, dic
     for ref in sequence_refs("kitti-odometry", str(root), names or []):
         frames = [eval_frame(record) for record in read_session(ref, jpeg_quality=JPEG_QUALITY)]
         gt = np.stack([f.pose for f in frames])
-        for store, step in ((zero, np.eye(4)), (straight, STRAIGHT_STEP)):
+        for store, step in ((zero, np.eye(4)), (straight, STRAIGHT_AHEAD_STEP)):
             motions = np.repeat(step[None], len(gt) - 1, axis=0)
             store.append(score_trajectory(ref.name, gt, motions).metrics())
         for frame in frames:
@@ -300,6 +298,11 @@ def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
                         markersize=3, label=f"{run.name} ({run.steps})")  # fmt: skip
         ax.set(xlabel="step", ylabel=label)
         ax.grid(alpha=0.3)
+    # The same validation chains under a constant straight-ahead step: the line to get below.
+    straight = client.get_metric_history(runs[0].run_id, "val_ate5_straight") if runs else []
+    if straight:
+        axes[0].axhline(straight[-1].value, color="0.4", linestyle="--", linewidth=1,
+                        label="constant straight-ahead")  # fmt: skip
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=7)
     figure.tight_layout()

@@ -61,6 +61,12 @@ RAD_TO_DEG = 180.0 / np.pi
 PER_100_M = 100.0
 
 SNIPPET_LENGTHS = (5, 3)
+# The constant straight-ahead baseline's step ``T_{t+1}_t``: one unit along the optical axis
+# (points move towards -z). Snippet ATE fits a scale per snippet, so the unit does not matter,
+# and this trivial motion prior is strong on driving paths: a model must beat it to count.
+STRAIGHT_AHEAD_STEP = np.array(
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0], [0.0, 0.0, 0.0, 1.0]]
+)
 SnippetProtocol = Literal["sfmlearner", "monodepth2"]
 SNIPPET_PROTOCOLS: tuple[SnippetProtocol, ...] = ("sfmlearner", "monodepth2")
 # Zhan's iterative scaling (METHOD.md d.2) uses 5-frame snippets, as the SfMLearner ATE.

@@ -28,7 +28,12 @@ import torch
 
 from models.losses import min_reprojection, per_source_photometric_errors
 from models.sfm import SfMModel
-from pipeline.metrics import SNIPPET_LENGTHS, eigen_depth_metrics, snippet_ate
+from pipeline.metrics import (
+    SNIPPET_LENGTHS,
+    STRAIGHT_AHEAD_STEP,
+    eigen_depth_metrics,
+    snippet_ate,
+)
 from pipeline.trajectory import chain_relative_transforms
 
 NEXT_OFFSET = 1  # the context whose motion is chained and whose warp is drawn: t+1
@@ -115,7 +120,8 @@ def validate(
         ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m, no Garg
         crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
         ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
-        pooled over chains) where chains are long enough.
+        pooled over chains) where chains are long enough, with the straight-ahead baseline
+        beside them (``pose_metrics``).
     """
     next_context = _next_context(model)
     generator = torch.Generator(device=device).manual_seed(VALIDATION_SEED)
@@ -158,12 +164,38 @@ def validate(
         depth = eigen_depth_metrics(depth_gt, depth_pred, garg_crop=False).metrics
         metrics |= {"val_abs_rel": depth["abs_rel"], "val_a1": depth["a1"]}
     if motions:
-        chains = chain_samples(sessions, indices, np.stack(motions), poses)
-        for num_frames in SNIPPET_LENGTHS:
-            errors = pooled_snippet_ate(chains, num_frames)
-            if len(errors):
-                metrics[f"val_ate{num_frames}_mean"] = float(errors.mean())
-                metrics[f"val_ate{num_frames}_std"] = float(errors.std())
+        metrics |= pose_metrics(sessions, indices, np.stack(motions), poses)
+    return metrics
+
+
+def pose_metrics(
+    sessions: Sequence[str],
+    frame_indices: Sequence[tuple[int, int, int]],
+    T_next_cur: np.ndarray,
+    poses: Sequence[np.ndarray],
+) -> dict[str, float]:
+    """Snippet ATE of the chained predictions, and of the straight-ahead baseline beside it.
+
+    ``val_ate<n>_mean`` / ``_std`` for the model; ``val_ate<n>_straight`` for a constant
+    straight-ahead step on the same chains, and ``val_ate5_vs_straight``, their ratio: above 1
+    the pose net is worse than that trivial prior (a diverged or degenerate run, e.g. one that
+    explains forward motion as pitch), which the loss alone does not show. Arguments as
+    ``chain_samples``; chains too short for a snippet length give no entry for it.
+    """
+    straight = np.repeat(STRAIGHT_AHEAD_STEP[None], len(T_next_cur), axis=0)
+    chains = chain_samples(sessions, frame_indices, T_next_cur, poses)
+    baseline = chain_samples(sessions, frame_indices, straight, poses)
+    metrics = {}
+    for num_frames in SNIPPET_LENGTHS:
+        errors = pooled_snippet_ate(chains, num_frames)
+        if len(errors):
+            metrics[f"val_ate{num_frames}_mean"] = float(errors.mean())
+            metrics[f"val_ate{num_frames}_std"] = float(errors.std())
+            metrics[f"val_ate{num_frames}_straight"] = float(
+                pooled_snippet_ate(baseline, num_frames).mean()
+            )
+    if metrics.get("val_ate5_straight", 0.0) > 0.0:
+        metrics["val_ate5_vs_straight"] = metrics["val_ate5_mean"] / metrics["val_ate5_straight"]
     return metrics
 
 

@@ -21,12 +21,14 @@ from helpers import make_K, smooth_texture, to_tensor
 from models.sfm import SfMModel
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
+from pipeline.metrics import STRAIGHT_AHEAD_STEP
 from pipeline.trajectory import read_trajectory
 from pipeline.validation import (
     ChainedTrajectory,
     chain_samples,
     colorize,
     pooled_snippet_ate,
+    pose_metrics,
     sample_panel,
     validate,
 )
@@ -278,8 +280,8 @@ def make_batch(
 
 BASE_KEYS = {"val_loss", "val_photometric", "val_samples"}
 DEPTH_KEYS = {"val_abs_rel", "val_a1"}
-ATE3_KEYS = {"val_ate3_mean", "val_ate3_std"}
-ATE5_KEYS = {"val_ate5_mean", "val_ate5_std"}
+ATE3_KEYS = {"val_ate3_mean", "val_ate3_std", "val_ate3_straight"}
+ATE5_KEYS = {"val_ate5_mean", "val_ate5_std", "val_ate5_straight", "val_ate5_vs_straight"}
 
 
 def check_finite(metrics: dict[str, float]) -> None:
@@ -400,3 +402,23 @@ def test_colorize_constant_input() -> None:
     rgb = colorize(np.full((6, 7), 3.5, np.float32))
     assert rgb.dtype == np.uint8 and rgb.shape == (6, 7, 3)
     assert (rgb == rgb[0, 0]).all()
+
+
+def test_pose_metrics_put_the_straight_ahead_baseline_beside_the_model() -> None:
+    """Exact motion scores 0 and beats the baseline; the baseline itself scores ratio 1; a
+    pitching, climbing motion (the degenerate mode seen in a 6000-step run) scores above 1."""
+    gt = yawing_curve(12, seed=3)
+    sessions, indices, exact, poses = samples_of("a", gt, range(1, 11))
+    perfect = pose_metrics(sessions, indices, exact, poses)
+    assert set(perfect) == ATE5_KEYS | ATE3_KEYS
+    assert perfect["val_ate5_mean"] < 1e-9 and perfect["val_ate5_straight"] > 1e-3
+    assert perfect["val_ate5_vs_straight"] < 1e-6
+    straight = np.repeat(STRAIGHT_AHEAD_STEP[None], len(exact), axis=0)
+    prior = pose_metrics(sessions, indices, straight, poses)
+    assert prior["val_ate5_vs_straight"] == pytest.approx(1.0)
+    assert prior["val_ate5_straight"] == perfect["val_ate5_straight"]
+    pitching = straight.copy()
+    c, s = math.cos(0.05), math.sin(0.05)  # 3 deg of pitch per frame, translation tilted
+    pitching[:, :3, :3] = [[1, 0, 0], [0, c, -s], [0, s, c]]
+    pitching[:, 1, 3] = -0.6
+    assert pose_metrics(sessions, indices, pitching, poses)["val_ate5_vs_straight"] > 2.0
