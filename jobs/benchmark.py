@@ -39,6 +39,8 @@ from collections.abc import Callable
 
 import torch
 
+from pipeline.checkpoint import code_version
+
 REPO = Path(__file__).resolve().parents[1]
 BENCHMARKS_MD = REPO / "BENCHMARKS.md"
 HEADER = "# Benchmarks\n\nEvery section is written by `jobs/benchmark.py`; its command is given.\n"
@@ -68,19 +70,22 @@ CODE_DIRS = ("models", "pipeline", "ingest", "jobs", "infra", "pyproject.toml")
 
 
 def code_line(repo: Path = REPO) -> str:
-    """The commit being measured, marked when tracked code differs from it."""
-
-    def git(*args: str) -> str:
-        return subprocess.run(
-            ["git", *args], capture_output=True, text=True, cwd=repo, timeout=10, check=True
-        ).stdout.strip()
-
+    """The commit being measured (``code_version``), marked when tracked code differs from it."""
+    commit = code_version(repo)
+    if commit == "unknown":
+        return "unknown (not a git checkout)"
     try:
-        commit = git("rev-parse", "HEAD")[:12]
-        changed = git("status", "--porcelain", "--untracked-files=no", "--", *CODE_DIRS)
+        changed = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_DIRS],
+            capture_output=True,
+            text=True,
+            cwd=repo,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown (not a git checkout)"
-    return f"{commit} with uncommitted changes" if changed else commit
+    return f"{commit[:12]} with uncommitted changes" if changed else commit[:12]
 
 
 def write_section(

@@ -34,14 +34,14 @@ class TrainState:
     samples_seen: int = 0
 
 
-def code_version() -> str:
-    """The git commit of the code that is running, or "unknown" outside a checkout."""
+def code_version(checkout: Path | None = None) -> str:
+    """The git commit of the code that is running (or of ``checkout``), "unknown" outside one."""
     try:
         result = subprocess.run(
             ["git", "rev-parse", "HEAD"],
             capture_output=True,
             text=True,
-            cwd=Path(__file__).resolve().parent,
+            cwd=checkout or Path(__file__).resolve().parent,
             timeout=5,
             check=True,
         )
