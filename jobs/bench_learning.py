@@ -53,6 +53,7 @@ from ingest.sources import read_session
 from ingest.synthetic import SynthConfig, write_dataset
 from jobs.evaluate_model import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline import tracking
+from pipeline.checkpoint import AVERAGE_KEY, load_checkpoint
 from pipeline.config import load_config
 from pipeline.dataset import batches_per_epoch
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
@@ -219,9 +220,18 @@ def _slug(name: str) -> str:
 
 
 def score_model(
-    checkpoint: str, root: Path, names: list[str] | None = None, *, mirror_average: bool = False
+    checkpoint: str,
+    root: Path,
+    names: list[str] | None = None,
+    *,
+    mirror_average: bool = False,
+    averaged: bool = True,
 ) -> dict[str, float]:
-    model, cfg = load_model(checkpoint)
+    """Pooled metrics of a checkpoint on the sequences under ``root`` (``names``: only those).
+
+    ``averaged`` False scores the trained weights of a checkpoint that has a weight average.
+    """
+    model, cfg = load_model(checkpoint, averaged=averaged)
     results = [
         evaluate_sequence(
             model,
@@ -344,6 +354,7 @@ def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] 
 
 
 MIRRORED = "mirror-averaged pose at test time"  # SfMModel.predict_pose(mirror_average=True)
+TRAINED_WEIGHTS = "trained weights, not their average"  # optim.weight_average_decay
 
 HEADER = [
     "| model | steps | test ATE5 (m) | test ATE3 (m) | test t_rel % (snippet) | "
@@ -378,11 +389,9 @@ def benchmark_learning(
         size = data_size(quick, train_worlds or TRAIN_WORLDS)
         data = make_data(root, size)
 
-        def scores(checkpoint: str, mirror_average: bool = False) -> tuple[dict, dict]:
-            test = score_model(checkpoint, data["test"], mirror_average=mirror_average)
-            train = score_model(
-                checkpoint, data["train"], train_names, mirror_average=mirror_average
-            )
+        def scores(checkpoint: str, **how: bool) -> tuple[dict, dict]:
+            test = score_model(checkpoint, data["test"], **how)
+            train = score_model(checkpoint, data["train"], train_names, **how)
             return test, train
 
         def run(name: str, arm_overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
@@ -400,6 +409,9 @@ def benchmark_learning(
         main_best = main if main[0].best_checkpoint == main[0].checkpoint else (
             main[0], *scores(main[0].best_checkpoint))  # fmt: skip
         main_mirrored = (main[0], *scores(main[0].checkpoint, mirror_average=True))
+        # The same checkpoint without its weight average, when training kept one.
+        main_trained = (main[0], *scores(main[0].checkpoint, averaged=False)) if (
+            AVERAGE_KEY in load_checkpoint(main[0].checkpoint)) else None  # fmt: skip
         ablation = [run(n, o, arm_steps) for n, o in ARMS.items()] if arm_steps > 0 else []
         swept = [run(n, o, sweep_steps) for n, o in SWEEP.items()] if sweep_steps > 0 else []
         baselines = score_baselines(data["test"])
@@ -414,7 +426,8 @@ def benchmark_learning(
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
         + "; `cpu` preset (lr 2e-3 halved at 40 % and 80 % of each run, smoothness 1e-3, "
-        "GroupNorm in the pose towers, whole-sample mirror p = 0.5"
+        "GroupNorm in the pose towers, whole-sample mirror p = 0.5, weight average decay "
+        + f"{load_config('cpu', overrides=common).optim.weight_average_decay:g}"
         + "".join(f", {o}" for o in common)
         + f"), {size.train_worlds} "
         "training worlds, 2 Ray Train workers, batch 4, "
@@ -432,6 +445,10 @@ def benchmark_learning(
         _row(f"**{main[0].name}**, last", str(main_steps), main[1], main[2]),
     ]
     lines.append(_row(f"{main[0].name}, last, {MIRRORED}", str(main_steps), *main_mirrored[1:]))
+    if main_trained is not None:
+        lines.append(
+            _row(f"{main[0].name}, last, {TRAINED_WEIGHTS}", str(main_steps), *main_trained[1:])
+        )
     if main_best is not main:
         lines.append(
             _row(f"{main[0].name}, best val loss", f"<={main_steps}", main_best[1], main_best[2])
@@ -447,6 +464,8 @@ def benchmark_learning(
 
     straight, zero = baselines["constant straight-ahead"], baselines["zero motion"]
     verdicts = [("last checkpoint", main[1]), (f"last checkpoint, {MIRRORED}", main_mirrored[1])]
+    if main_trained is not None:
+        verdicts.append((f"last checkpoint, {TRAINED_WEIGHTS}", main_trained[1]))
     if main_best is not main:
         verdicts.append(("best-validation-loss checkpoint", main_best[1]))
     lines.append("")
@@ -466,8 +485,9 @@ def benchmark_learning(
     ]
     table = "\n".join(lines)
     plot_curves(runs, uri, CURVES_PNG)
-    _log_summary(uri, table, runs, [("main", main), ("main_mirrored", main_mirrored)],
-                 ablation + swept, baselines)  # fmt: skip
+    mains = [("main", main), ("main_mirrored", main_mirrored)]
+    mains += [("main_trained_weights", main_trained)] if main_trained is not None else []
+    _log_summary(uri, table, runs, mains, ablation + swept, baselines)
     return table
 
 

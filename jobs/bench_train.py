@@ -53,6 +53,8 @@ def _config(per_rank_batch: int, workers: int, steps: int, allreduce: str = "fp3
             f"schedule.image_every={10 * steps}",  # no panels: they are not training
             f"schedule.checkpoint_every={10 * steps}",  # one checkpoint, at the end
             "schedule.validate=false",
+            # Rank 0's weight average is not DDP or Ray overhead, and the plain loop keeps none.
+            "optim.weight_average_decay=0",
         ],
     )
 

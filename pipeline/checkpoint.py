@@ -3,8 +3,11 @@
 ``checkpoint.pt`` in a checkpoint directory (what Ray Train's ``Checkpoint`` wraps) holds the
 *unwrapped* depth and pose networks (never a DDP ``module.`` prefix), optimiser, scheduler,
 ``TrainState``, the RNG states of torch, numpy and Python, the resolved config and the code
-version. Evaluation rebuilds the model from the stored config alone; a fine-tune loads only the
-network weights (``load_weights``), with its own optimiser and schedule.
+version, and, when training keeps one (``optim.weight_average_decay``), the moving average of
+the weights (``pipeline.averaging``). Evaluation rebuilds the model from the stored config
+alone; a fine-tune loads only the network weights (``load_weights``), with its own optimiser
+and schedule. Both take the averaged weights when the checkpoint has them: those are the
+ones training validated; only a resume (``restore``) goes back to the trained weights.
 """
 
 from __future__ import annotations
@@ -19,10 +22,13 @@ import numpy as np
 import torch
 
 from models.sfm import SfMModel
+from pipeline.averaging import AVERAGED_NETWORKS, WeightAverage
 from pipeline.config import TrainConfig, config_from_dict, to_dict
 
 CHECKPOINT_FILE = "checkpoint.pt"
 FORMAT_VERSION = 1
+# The checkpoint key of the weight average's state (absent when training kept none).
+AVERAGE_KEY = "weight_average"
 
 
 @dataclasses.dataclass
@@ -73,24 +79,25 @@ def save_checkpoint(
     scheduler: torch.optim.lr_scheduler.LRScheduler,
     state: TrainState,
     cfg: TrainConfig,
+    average: WeightAverage | None = None,
 ) -> Path:
     """Write ``checkpoint.pt`` into ``directory`` (created); returns its path."""
     path = Path(directory) / CHECKPOINT_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(
-        {
-            "format_version": FORMAT_VERSION,
-            "depth_net": model.depth_net.state_dict(),
-            "pose_net": model.pose_net.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(),
-            "state": dataclasses.asdict(state),
-            "rng": rng_state(),
-            "config": to_dict(cfg),
-            "code_version": code_version(),
-        },
-        path,
-    )
+    contents = {
+        "format_version": FORMAT_VERSION,
+        "depth_net": model.depth_net.state_dict(),
+        "pose_net": model.pose_net.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "state": dataclasses.asdict(state),
+        "rng": rng_state(),
+        "config": to_dict(cfg),
+        "code_version": code_version(),
+    }
+    if average is not None:
+        contents[AVERAGE_KEY] = average.state_dict()
+    torch.save(contents, path)
     return path
 
 
@@ -116,10 +123,22 @@ def checkpoint_config(checkpoint: dict[str, Any]) -> TrainConfig:
     return config_from_dict(checkpoint["config"])
 
 
-def load_weights(model: SfMModel, checkpoint: dict[str, Any]) -> None:
-    """Load both networks' weights only (fine-tune initialisation, evaluation)."""
-    model.depth_net.load_state_dict(checkpoint["depth_net"])
-    model.pose_net.load_state_dict(checkpoint["pose_net"])
+def load_weights(model: SfMModel, checkpoint: dict[str, Any], *, averaged: bool = True) -> None:
+    """Load both networks' weights only (fine-tune initialisation, evaluation).
+
+    ``averaged``: the weight average's networks when the checkpoint has an average (else,
+    and with False, the trained weights).
+    """
+    source = checkpoint[AVERAGE_KEY] if averaged and AVERAGE_KEY in checkpoint else checkpoint
+    for name in AVERAGED_NETWORKS:
+        getattr(model, name).load_state_dict(source[name])
+
+
+def restore_average(checkpoint: dict[str, Any], average: WeightAverage) -> None:
+    """Continue ``average`` from the checkpoint's, if it has one; otherwise leave it as it
+    is (a run that turns averaging on at a resume starts it from the restored weights)."""
+    if AVERAGE_KEY in checkpoint:
+        average.load_state_dict(checkpoint[AVERAGE_KEY])
 
 
 def restore(
@@ -129,7 +148,8 @@ def restore(
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
 ) -> TrainState:
-    """Resume exactly: weights, optimiser, schedule, RNG; returns the saved ``TrainState``."""
+    """Resume exactly: the trained weights, optimiser, schedule, RNG; returns the saved
+    ``TrainState``. (The weight average, if any: ``restore_average``.)"""
     if isinstance(scheduler, torch.optim.lr_scheduler.LambdaLR) and (
         "lr_lambdas" not in checkpoint["scheduler"]
     ):
@@ -139,7 +159,7 @@ def restore(
             "this checkpoint was written with the old per-epoch learning-rate schedule and "
             "cannot be resumed by this code; start a new run from its weights with --init-from"
         )
-    load_weights(model, checkpoint)
+    load_weights(model, checkpoint, averaged=False)
     optimizer.load_state_dict(checkpoint["optimizer"])
     scheduler.load_state_dict(checkpoint["scheduler"])
     set_rng_state(checkpoint["rng"])

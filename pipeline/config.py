@@ -111,6 +111,10 @@ class OptimConfig:
     # Stop with an error after this many steps in a row with an exactly-zero gradient (0: off).
     collapse_patience: int = 50
     weight_decay: float = 0.0  # the paper uses none
+    # Keep an exponential moving average of the weights with this decay (0: off, the paper);
+    # checkpoints, validation and everything downstream then use the average
+    # (pipeline.averaging). Its memory is about 1 / (1 - decay) steps.
+    weight_average_decay: float = 0.0
     # dtype of the DDP gradient all-reduce: "fp32", or "bf16"/"fp16" for half the bytes
     grad_allreduce: Literal["fp32", "bf16", "fp16"] = "fp32"
 
@@ -181,6 +185,12 @@ def cpu_preset() -> TrainConfig:
       yaw +0.9 deg where the truth was -0.6). With the mirror a 1500-step probe ended at
       held-out 5-frame ATE 0.032 m against 0.035 without, improving steadily where the run
       without it swung between 0.031 and 0.049.
+    - A moving average of the weights, decay 0.998 (``pipeline.averaging``; the paper has
+      none): in a 3000-step probe (48 training worlds, 2026-12-15) the trained weights'
+      held-out 5-frame ATE swung between 0.034 and 0.051 m from one checkpoint to the next
+      (every 250 steps from step 500 on), the average's between 0.031 and 0.036 m, better
+      at 10 of those 11 checkpoints and within 1 % at the other. At the last step: 0.031
+      against 0.037 m, with straight-ahead at 0.0365. (Decay 0.99 scored the same.)
     """
     return TrainConfig(
         preset="cpu",
@@ -197,6 +207,7 @@ def cpu_preset() -> TrainConfig:
             lr_depth=2e-3,
             lr_pose=2e-3,
             warmup_steps=100,
+            weight_average_decay=0.998,
         ),
         schedule=ScheduleConfig(
             log_every=5, image_every=50, checkpoint_every=100, val_max_samples=64
@@ -363,6 +374,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     for name in ("batch_size", "epochs"):
         if getattr(cfg.optim, name) < 1:
             problems.append(f"optim.{name} must be at least 1")
+    if not 0.0 <= cfg.optim.weight_average_decay < 1.0:
+        problems.append("optim.weight_average_decay must be in [0, 1) (0: off)")
     if not cfg.optim.lr_step_epochs > 0:
         problems.append("optim.lr_step_epochs must be > 0")
     for name in ("warmup_steps", "grad_clip_norm", "collapse_patience"):

@@ -60,12 +60,16 @@ def resolve_checkpoint(source: str, *, uri: str | None, download_to: Path) -> Ch
     return CheckpointSource(str(local), run)
 
 
-def load_model(location: str | Path) -> tuple[SfMModel, TrainConfig]:
-    """The trained model of a checkpoint folder or file, in eval mode, with its config."""
+def load_model(location: str | Path, *, averaged: bool = True) -> tuple[SfMModel, TrainConfig]:
+    """The trained model of a checkpoint folder or file, in eval mode, with its config.
+
+    ``averaged``: the weight average's weights when the checkpoint has one (False: the
+    trained weights; ``pipeline.checkpoint.load_weights``).
+    """
     checkpoint = load_checkpoint(location)
     cfg = checkpoint_config(checkpoint)
     model = build_sfm_model(cfg)
-    load_weights(model, checkpoint)
+    load_weights(model, checkpoint, averaged=averaged)
     return model.eval(), cfg
 
 

@@ -25,9 +25,17 @@ import ray.train.torch
 import torch
 
 from models.sfm import SfMModel
+from pipeline.averaging import WeightAverage
 from pipeline.batch import Batch, batch_to
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
-from pipeline.checkpoint import TrainState, load_checkpoint, load_weights, restore, save_checkpoint
+from pipeline.checkpoint import (
+    TrainState,
+    load_checkpoint,
+    load_weights,
+    restore,
+    restore_average,
+    save_checkpoint,
+)
 from pipeline.config import TrainConfig, config_from_dict, to_dict
 from pipeline.dataset import (
     batches_per_epoch,
@@ -282,6 +290,10 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
     ``schedule.log_every`` steps, a sample panel every ``image_every``, validation at every
     checkpoint); ``Tracker`` skips steps the run already has, so a restart after a failure
     never logs a step twice (ECOSYSTEM #3). Every rank posts its step to the progress board.
+    With ``optim.weight_average_decay`` > 0 rank 0 also keeps the weight average
+    (``pipeline.averaging``, ~4 ms a step on the ``cpu`` preset): validation scores it, and
+    checkpoints carry it. The sample panels show the trained weights, which are the ones
+    whose warps the loss sees.
     """
     cfg = config_from_dict(config["cfg"])
     job = JobSpec(**config["job"])
@@ -304,15 +316,23 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
     scheduler = build_scheduler(cfg, optimizer, steps_per_epoch)
     state = TrainState()
     checkpoint = ray.train.get_checkpoint()
+    saved = None
     if checkpoint is not None:  # a retry after a failure, or a resubmitted job
         with checkpoint.as_directory() as directory:
-            state = restore(
-                load_checkpoint(directory), model=model, optimizer=optimizer, scheduler=scheduler
-            )
+            saved = load_checkpoint(directory)
+        state = restore(saved, model=model, optimizer=optimizer, scheduler=scheduler)
     elif job.init_from:
         load_weights(model, load_checkpoint(job.init_from))
     ddp = ray.train.torch.prepare_model(model, parallel_strategy_kwargs=DDP_OPTIONS)
     set_grad_allreduce(ddp, cfg.optim.grad_allreduce)
+    # Rank 0 alone validates and checkpoints, so it alone keeps the average (built after
+    # prepare_model, which moved the model to its device).
+    average = None
+    if rank == 0 and cfg.optim.weight_average_decay > 0:
+        average = WeightAverage(model, cfg.optim.weight_average_decay)
+        if saved is not None:
+            restore_average(saved, average)
+    deployed = average.model if average is not None else model
 
     total = _train_steps(cfg, job, steps_per_epoch)
     if board is not None:
@@ -358,6 +378,8 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
                 ddp, optimizer, batch, generator=generator, grad_clip_norm=cfg.optim.grad_clip_norm
             )
             scheduler.step()
+            if average is not None:
+                average.update(model)
             watch.observe(state.step + 1, terms)
             finished = time.perf_counter()
             window.add(finished - waited_since, started - waited_since)
@@ -379,9 +401,11 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
                 if fresh and state.step % schedule.image_every == 0:
                     tracker.log_image(sample_panel(model, batch), "samples", state.step)
             if state.step % schedule.checkpoint_every == 0 or last:
-                validation = _validate(model, val_urls, cfg, device) if val_urls else {}
+                validation = _validate(deployed, val_urls, cfg, device) if val_urls else {}
                 tracker.log_metrics(validation, state.step)
-                _report({**terms, **validation}, state, model, optimizer, scheduler, cfg, rank)
+                _report(
+                    {**terms, **validation}, state, model, optimizer, scheduler, cfg, rank, average
+                )
             if state.step >= total:
                 break
             waited_since = time.perf_counter()
@@ -408,6 +432,7 @@ def _report(
     scheduler: torch.optim.lr_scheduler.LRScheduler,
     cfg: TrainConfig,
     rank: int,
+    average: WeightAverage | None,
 ) -> None:
     """Every rank reports at the same steps; only rank 0 attaches the checkpoint.
 
@@ -419,7 +444,13 @@ def _report(
         return
     with tempfile.TemporaryDirectory() as directory:
         save_checkpoint(
-            directory, model=model, optimizer=optimizer, scheduler=scheduler, state=state, cfg=cfg
+            directory,
+            model=model,
+            optimizer=optimizer,
+            scheduler=scheduler,
+            state=state,
+            cfg=cfg,
+            average=average,
         )
         ray.train.report(metrics, checkpoint=ray.train.Checkpoint.from_directory(directory))
 

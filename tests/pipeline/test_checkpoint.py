@@ -10,14 +10,17 @@ import pytest
 import torch
 from helpers import make_K
 
+from pipeline.averaging import WeightAverage
 from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
 from pipeline.checkpoint import (
+    AVERAGE_KEY,
     TrainState,
     checkpoint_config,
     load_checkpoint,
     load_weights,
     restore,
+    restore_average,
     save_checkpoint,
 )
 from pipeline.config import load_config
@@ -108,3 +111,66 @@ def test_a_checkpoint_of_the_old_per_epoch_schedule_refuses_to_resume(tmp_path: 
     with pytest.raises(ValueError, match=r"old per-epoch learning-rate schedule.*--init-from"):
         restore(checkpoint, model=model2, optimizer=optimizer2, scheduler=scheduler2)
     load_weights(model2, checkpoint)  # the weights still serve a fine-tune or an evaluation
+
+
+def assert_same_weights(a: torch.nn.Module, b: torch.nn.Module) -> None:
+    for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True):
+        torch.testing.assert_close(x, y)
+
+
+def test_a_weight_average_is_what_evaluation_loads_and_a_resume_continues(
+    tmp_path: Path,
+) -> None:
+    torch.manual_seed(0)
+    cfg, model, optimizer, scheduler = setup()
+    average = WeightAverage(model, decay=0.9)
+    for _ in range(2):
+        train_step(model, optimizer, batch())
+        scheduler.step()
+        average.update(model)
+    save_checkpoint(
+        tmp_path,
+        model=model,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        state=TrainState(step=2),
+        cfg=cfg,
+        average=average,
+    )
+    checkpoint = load_checkpoint(tmp_path)
+    assert AVERAGE_KEY in checkpoint
+
+    evaluated = build_sfm_model(cfg)
+    load_weights(evaluated, checkpoint)  # evaluation, export, a fine-tune: the average
+    assert_same_weights(evaluated, average.model)
+    load_weights(evaluated, checkpoint, averaged=False)
+    assert_same_weights(evaluated, model)
+
+    # A resume gets the trained weights back, and the average continues where it was.
+    _, model2, optimizer2, scheduler2 = setup()
+    restore(checkpoint, model=model2, optimizer=optimizer2, scheduler=scheduler2)
+    assert_same_weights(model2, model)
+    average2 = WeightAverage(model2, decay=0.9)
+    restore_average(checkpoint, average2)
+    assert average2.updates == 2
+    assert_same_weights(average2.model, average.model)
+    torch.manual_seed(5)
+    train_step(model, optimizer, batch())
+    average.update(model)
+    torch.manual_seed(5)
+    train_step(model2, optimizer2, batch())
+    average2.update(model2)
+    assert_same_weights(average2.model, average.model)
+
+
+def test_a_checkpoint_without_an_average_loads_its_trained_weights(tmp_path: Path) -> None:
+    cfg, model, optimizer, scheduler = setup()
+    save_checkpoint(
+        tmp_path, model=model, optimizer=optimizer, scheduler=scheduler, state=TrainState(), cfg=cfg
+    )
+    checkpoint = load_checkpoint(tmp_path)
+    assert AVERAGE_KEY not in checkpoint
+    average = WeightAverage(model, decay=0.9)
+    restore_average(checkpoint, average)  # nothing to continue: stays at the model's weights
+    assert average.updates == 0
+    assert_same_weights(average.model, model)

@@ -98,6 +98,8 @@ def test_file_then_overrides_then_validation(tmp_path: Path) -> None:
         load_config("cpu", overrides=["depth_net.min_depth=200.0"])
     with pytest.raises(ValueError, match="smallest patch"):
         load_config("cpu", overrides=["augment.noise_patches.coverage=[0.01, 0.02]"])
+    with pytest.raises(ValueError, match="weight_average_decay"):
+        load_config("cpu", overrides=["optim.weight_average_decay=1.0"])
 
 
 def test_dict_round_trip_and_flat_keys() -> None:

@@ -12,7 +12,7 @@ import pytest
 from ingest.run import ingest_sequential
 from ingest.session import IngestOptions
 from ingest.synthetic import SynthConfig, write_dataset
-from pipeline.checkpoint import load_checkpoint
+from pipeline.checkpoint import AVERAGE_KEY, load_checkpoint
 from pipeline.config import load_config
 from pipeline.train_loop import JobSpec, fit
 
@@ -53,6 +53,7 @@ def test_two_workers_train_checkpoint_and_resume(
             "pose_net.width_mult=0.25",
             "optim.batch_size=4",
             "schedule.checkpoint_every=2",
+            "optim.weight_average_decay=0.9",
         ],
     )
     job = JobSpec(
@@ -68,13 +69,17 @@ def test_two_workers_train_checkpoint_and_resume(
     with result.checkpoint.as_directory() as directory:
         checkpoint = load_checkpoint(directory)
     assert checkpoint["state"]["step"] == 4
+    # Rank 0 kept the weight average through every step.
+    assert checkpoint[AVERAGE_KEY]["updates"] == 4
     assert checkpoint["state"]["samples_seen"] == 4 * cfg.optim.batch_size
     assert result.metrics["step"] == 4 and result.metrics["loss"] > 0
 
     # Same storage and name with a larger budget: resumes at step 4 instead of starting over.
     resumed = fit(cfg, JobSpec(**{**job.__dict__, "max_steps": 6}))
     with resumed.checkpoint.as_directory() as directory:
-        assert load_checkpoint(directory)["state"]["step"] == 6
+        checkpoint = load_checkpoint(directory)
+    assert checkpoint["state"]["step"] == 6
+    assert checkpoint[AVERAGE_KEY]["updates"] == 6  # continued, not restarted
 
 
 def test_fit_rejects_a_relative_storage_path_and_missing_shards(tmp_path: Path) -> None:
