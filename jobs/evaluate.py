@@ -91,6 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="average each motion with the mirrored frame pair's (a second pose-net pass)",
     )
+    model.add_argument(
+        "--trained-weights",
+        action="store_true",
+        help="evaluate the trained weights of a checkpoint that also has their moving average "
+        "(optim.weight_average_decay; by default the average is evaluated)",
+    )
     model.add_argument("--out", type=Path, default=None, help="output folder (default data/eval)")
     model.add_argument("--mlflow-uri", default=None, help="default: $MLFLOW_TRACKING_URI/local")
     model.add_argument("--no-mlflow", action="store_true", help="log no evaluation run")

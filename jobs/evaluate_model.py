@@ -112,7 +112,7 @@ def evaluate_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     with tempfile.TemporaryDirectory(prefix="evaluate-") as tmp:
         try:
             checkpoint = resolve_checkpoint(args.run, uri=uri, download_to=Path(tmp))
-            model, cfg = load_model(checkpoint.path)
+            model, cfg = load_model(checkpoint.path, averaged=not args.trained_weights)
             refs = sequence_refs(source, str(root), args.sequences)
         except ValueError as error:
             print(f"evaluate: error: {error}", file=sys.stderr)
@@ -166,6 +166,7 @@ def _log(uri, args, checkpoint, results, files, table, source: str, root: str) -
                 "sequences": [r.name for r in results],
                 "depth_crop": args.depth_crop,
                 "mirror_average": args.mirror_average,
+                "trained_weights": args.trained_weights,
             }
         )
         for result in results:

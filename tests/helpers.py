@@ -149,13 +149,24 @@ TINY_MODEL = [
 ]
 
 
-def tiny_checkpoint(folder, overrides=()):
-    """A checkpoint folder of an untrained 48x32 quarter-width model (fast to run)."""
+def tiny_checkpoint(folder, overrides=(), *, seed=0, average_seed=None):
+    """A checkpoint folder of an untrained 48x32 quarter-width model (fast to run).
+
+    ``seed``: of the trained weights. ``average_seed``: also store a weight average, whose
+    weights are another untrained model's (drawn with that seed), so that which of the two
+    a reader loads shows in its outputs.
+    """
+    from pipeline.averaging import WeightAverage
     from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
     from pipeline.checkpoint import TrainState, save_checkpoint
     from pipeline.config import load_config
 
     cfg = load_config("cpu", overrides=[*TINY_MODEL, *overrides])
+    average = None
+    if average_seed is not None:
+        torch.manual_seed(average_seed)
+        average = WeightAverage(build_sfm_model(cfg), decay=0.9)
+    torch.manual_seed(seed)
     model = build_sfm_model(cfg)
     optimizer = build_optimizer(cfg, model)
     save_checkpoint(
@@ -165,6 +176,7 @@ def tiny_checkpoint(folder, overrides=()):
         scheduler=build_scheduler(cfg, optimizer, steps_per_epoch=1),
         state=TrainState(step=3),
         cfg=cfg,
+        average=average,
     )
     return folder
 

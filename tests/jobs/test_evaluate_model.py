@@ -70,6 +70,27 @@ def test_a_checkpoint_is_evaluated_like_the_paper_tables(kitti: Path, tmp_path: 
     assert np.allclose(tum.poses, est, atol=1e-6)
 
 
+def test_the_weight_average_is_evaluated_unless_the_trained_weights_are_asked_for(
+    kitti: Path, tmp_path: Path
+) -> None:
+    with_average = tiny_checkpoint(tmp_path / "averaged", seed=0, average_seed=1)
+    trained_only = tiny_checkpoint(tmp_path / "trained", seed=0)
+    average_only = tiny_checkpoint(tmp_path / "average", seed=1)
+
+    def ate5(checkpoint: Path, *flags: str) -> float:
+        out = tmp_path / f"eval-{checkpoint.name}{''.join(flags)}"
+        result = _evaluate(
+            "--run", str(checkpoint), "--kitti-odometry", str(kitti), "--sequences", "01",
+            "--out", str(out), "--no-mlflow", *flags,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stderr
+        return json.loads((out / "01" / "metrics.json").read_text())["ate5_mean"]
+
+    assert ate5(with_average) == ate5(average_only)
+    assert ate5(with_average, "--trained-weights") == ate5(trained_only)
+    assert ate5(average_only) != ate5(trained_only)  # the two weight sets are told apart
+
+
 def test_a_run_id_is_evaluated_and_logged_as_a_linked_run(kitti: Path, tmp_path: Path) -> None:
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     tracking.init_store(uri)
@@ -89,6 +110,7 @@ def test_a_run_id_is_evaluated_and_logged_as_a_linked_run(kitti: Path, tmp_path:
     evaluation = client.get_run(evaluation_id)
     assert evaluation.data.tags["model_run_id"] == model_run
     assert evaluation.data.params["mirror_average"] == "True"
+    assert evaluation.data.params["trained_weights"] == "False"
     for sequence in ("00", "01"):  # all sequences by default
         assert np.isfinite(evaluation.data.metrics[f"{sequence}/ate5_mean"])
         names = {a.path for a in client.list_artifacts(evaluation_id, sequence)}
