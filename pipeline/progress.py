@@ -3,9 +3,13 @@
 Every rank posts ``(step, pid, attempt)`` to a small Ray actor, the :class:`ProgressBoard`,
 and rank 0 adds the latest loss and throughput; the driver polls the board from a thread and
 prints one line (``step 120/400  loss 0.0712  41.3 samples/s  ETA 6m47s``) instead of a wall of
-worker logs. The board also tells the driver (and tests) where every rank is: its process id,
-how many worker-group attempts there were (a restart after a failure is a new attempt), and
-the step each rank finished at.
+worker logs. After a validation the line also shows its loss and, with ground-truth poses in
+the shards, the pose net's 5-frame ATE as a multiple of a constant straight-ahead step's
+(``val loss 0.0652  ATE5 1.84x straight-ahead: WORSE than a constant step``): a run gone
+degenerate while its training loss looks normal then shows on the terminal, not only in
+mlflow. The board also tells the driver (and tests) where every rank is: its process id, how
+many worker-group attempts there were (a restart after a failure is a new attempt), and the
+step each rank finished at.
 
 Posting is fire-and-forget (``.remote()`` without ``ray.get``), so a slow driver never slows
 training down.
@@ -20,6 +24,8 @@ from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 import ray
+
+from pipeline.validation import VS_STRAIGHT
 
 POLL_INTERVAL_S = 2.0
 # Without a terminal (CI logs, `ray job logs`), print a fresh line at most this often.
@@ -45,6 +51,7 @@ class BoardState:
     loss: float | None = None
     samples_per_s: float | None = None
     updated_s: float = 0.0
+    validation: dict[str, float] = field(default_factory=dict)  # rank 0's latest
 
 
 class ProgressBoard:
@@ -83,6 +90,11 @@ class ProgressBoard:
             self.state.samples_per_s = samples_per_s
         self.state.updated_s = time.time()
 
+    def post_validation(self, metrics: dict[str, float]) -> None:
+        """Rank 0's latest validation metrics (``pipeline.validation.validate``)."""
+        self.state.validation = dict(metrics)
+        self.state.updated_s = time.time()
+
     def snapshot(self) -> BoardState:
         return self.state
 
@@ -113,9 +125,20 @@ def progress_line(state: BoardState, batch_size: int) -> str:
         parts.append(f"{state.samples_per_s:.1f} samples/s")
         remaining = (state.total_steps - step) * batch_size / state.samples_per_s
         parts.append(f"ETA {format_duration(remaining)}")
+    parts += validation_summary(state.validation)
     if state.attempts > 1:
         parts.append(f"(restart {state.attempts - 1})")
     return "  ".join(parts)
+
+
+def validation_summary(metrics: dict[str, float]) -> list[str]:
+    """The progress line's part for the latest validation (empty before the first)."""
+    parts = [f"val loss {metrics['val_loss']:.4f}"] if "val_loss" in metrics else []
+    if VS_STRAIGHT in metrics:
+        ratio = metrics[VS_STRAIGHT]
+        worse = ": WORSE than a constant step" if ratio > 1.0 else ""
+        parts.append(f"ATE5 {ratio:.2f}x straight-ahead{worse}")
+    return parts
 
 
 class ProgressPrinter:

@@ -403,6 +403,8 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
             if state.step % schedule.checkpoint_every == 0 or last:
                 validation = _validate(deployed, val_urls, cfg, device) if val_urls else {}
                 tracker.log_metrics(validation, state.step)
+                if board is not None and validation:
+                    board.post_validation.remote(validation)
                 _report(
                     {**terms, **validation}, state, model, optimizer, scheduler, cfg, rank, average
                 )

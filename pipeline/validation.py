@@ -168,6 +168,10 @@ def validate(
     return metrics
 
 
+# The validation 5-frame ATE over the straight-ahead baseline's on the same chains.
+VS_STRAIGHT = "val_ate5_vs_straight"
+
+
 def pose_metrics(
     sessions: Sequence[str],
     frame_indices: Sequence[tuple[int, int, int]],
@@ -195,7 +199,7 @@ def pose_metrics(
                 pooled_snippet_ate(baseline, num_frames).mean()
             )
     if metrics.get("val_ate5_straight", 0.0) > 0.0:
-        metrics["val_ate5_vs_straight"] = metrics["val_ate5_mean"] / metrics["val_ate5_straight"]
+        metrics[VS_STRAIGHT] = metrics["val_ate5_mean"] / metrics["val_ate5_straight"]
     return metrics
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import pytest
 
 from pipeline.progress import BoardState, ProgressBoard, format_duration, progress_line
+from pipeline.validation import VS_STRAIGHT
 
 
 @pytest.mark.parametrize(
@@ -143,3 +144,21 @@ def test_progress_line_shows_restarts() -> None:
     assert line == "step 30/100  loss 0.1000  10.0 samples/s  ETA 35s  (restart 1)"
     board.join(rank=0, pid=3, start_step=30, total_steps=100)
     assert progress_line(board.snapshot(), batch_size=5).endswith("(restart 2)")
+
+
+def test_progress_line_shows_the_latest_validation_against_straight_ahead() -> None:
+    board = ProgressBoard()
+    board.join(rank=0, pid=1, start_step=0, total_steps=10)
+    board.post(rank=0, step=5, loss=0.5)
+    board.post_validation({"val_loss": 0.0652, "val_photometric": 0.06})  # no GT poses
+    assert (
+        progress_line(board.snapshot(), batch_size=4) == "step 5/10  loss 0.5000  val loss 0.0652"
+    )
+
+    board.post_validation({"val_loss": 0.0601, VS_STRAIGHT: 0.8712})
+    line = progress_line(board.snapshot(), batch_size=4)
+    assert line.endswith("val loss 0.0601  ATE5 0.87x straight-ahead")
+    # Worse than the trivial prior: the line says so (a degenerate run's loss looks normal).
+    board.post_validation({"val_loss": 0.0599, VS_STRAIGHT: 1.84})
+    line = progress_line(board.snapshot(), batch_size=4)
+    assert line.endswith("ATE5 1.84x straight-ahead: WORSE than a constant step")
