@@ -136,6 +136,9 @@ def test_pretrain_finetune_and_resubmission(data: dict[str, Path], tmp_path: Pat
     fleet = ["--shards", str(data["fleet"])]
     out = _run_job("pretrain.py", *fleet, "--max-steps", "8", *common)
     assert "step 8/8" in out.stderr and "dashboard: " in out.stderr
+    # The final progress line carries the last validation, pose against straight-ahead.
+    final_line = out.stderr.split("step 8/8")[-1].splitlines()[0]
+    assert "val loss " in final_line and "x straight-ahead" in final_line
 
     client = MlflowClient(tracking_uri=uri)
     run = _only_run(client, "pretrain-d1m")
