@@ -1,8 +1,9 @@
 """An exponential moving average of the networks' weights, kept beside the trained ones.
 
 Why: on the learning benchmark the pose net's per-frame motion is noisy from one checkpoint
-to the next (held-out 5-frame ATE swinging by 20 % between checkpoints 150 steps apart), and
-an average of the recent weights is a cheaper cure for that than more data or more steps.
+to the next (held-out 5-frame ATE swinging between 0.034 and 0.051 m between checkpoints 250
+steps apart in a 3000-step probe), and an average of the recent weights is a cheaper cure for
+that than more data or more steps (the ``cpu`` preset's docstring has the numbers).
 The average never feeds back into training: the optimiser steps the trained weights, the
 average follows them, and checkpoints, validation and everything downstream (evaluation,
 inference, export, a fine-tune's initial weights) use the average when there is one.
@@ -59,7 +60,7 @@ class WeightAverage:
 
     def state_dict(self) -> dict[str, Any]:
         networks = {name: getattr(self.model, name).state_dict() for name in AVERAGED_NETWORKS}
-        return {**networks, "decay": self.decay, "updates": self.updates}
+        return {**networks, "updates": self.updates}  # the decay is in the config
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for name in AVERAGED_NETWORKS:

@@ -141,6 +141,15 @@ def wall_and_ground_triplet(
     }
 
 
+def tiny_batch() -> dict[str, torch.Tensor]:
+    """A random 2-sample batch at ``TINY_MODEL``'s 48x32 size, with both context frames."""
+    return {
+        "rgb_tgt": torch.rand(2, 3, 32, 48),
+        "rgb_ctx": torch.rand(2, 2, 3, 32, 48),
+        "K": make_K(32, 48, 2),
+    }
+
+
 TINY_MODEL = [
     "data.height=32",
     "data.width=48",

@@ -6,32 +6,19 @@ import itertools
 
 import pytest
 import torch
-from helpers import make_K
+from helpers import TINY_MODEL, tiny_batch
 
 from pipeline.averaging import WeightAverage, ramped_decay
-from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
 from pipeline.train_loop import train_step
 
-SMALL = [
-    "depth_net.width_mult=0.25",
-    "pose_net.width_mult=0.25",
-    "data.height=32",
-    "data.width=48",
-    "augment.noise_patches.enabled=false",
-]
+SMALL = [*TINY_MODEL, "augment.noise_patches.enabled=false"]
 
 
 def small_model():
     cfg = load_config("cpu", overrides=SMALL)
     return build_sfm_model(cfg), cfg
-
-
-def batch() -> Batch:
-    return Batch(
-        rgb_tgt=torch.rand(2, 3, 32, 48), rgb_ctx=torch.rand(2, 2, 3, 32, 48), K=make_K(32, 48, 2)
-    )
 
 
 def test_the_decay_ramps_up_to_its_setting_and_never_past_it() -> None:
@@ -49,7 +36,7 @@ def test_the_average_follows_the_trained_weights_by_the_ramped_rule() -> None:
     average = WeightAverage(model, decay=0.5)
     snapshots = [{k: v.clone() for k, v in model.state_dict().items()}]
     for _ in range(3):
-        train_step(model, optimizer, batch())
+        train_step(model, optimizer, tiny_batch())
         average.update(model)
         snapshots.append({k: v.clone() for k, v in model.state_dict().items()})
     assert average.updates == 3

@@ -8,10 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import make_K
+from helpers import TINY_MODEL, tiny_batch
 
 from pipeline.averaging import WeightAverage
-from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
 from pipeline.checkpoint import (
     AVERAGE_KEY,
@@ -26,19 +25,7 @@ from pipeline.checkpoint import (
 from pipeline.config import load_config
 from pipeline.train_loop import train_step
 
-OVERRIDES = [
-    "depth_net.width_mult=0.25",
-    "pose_net.width_mult=0.25",
-    "data.height=32",
-    "data.width=48",
-    "augment.noise_patches.enabled=false",
-]
-
-
-def batch() -> Batch:
-    return Batch(
-        rgb_tgt=torch.rand(2, 3, 32, 48), rgb_ctx=torch.rand(2, 2, 3, 32, 48), K=make_K(32, 48, 2)
-    )
+OVERRIDES = [*TINY_MODEL, "augment.noise_patches.enabled=false"]
 
 
 def setup():
@@ -51,7 +38,7 @@ def setup():
 def test_resume_continues_exactly(tmp_path: Path) -> None:
     torch.manual_seed(0)
     cfg, model, optimizer, scheduler = setup()
-    train_step(model, optimizer, batch())
+    train_step(model, optimizer, tiny_batch())
     scheduler.step()
     save_checkpoint(
         tmp_path,
@@ -62,7 +49,7 @@ def test_resume_continues_exactly(tmp_path: Path) -> None:
         cfg=cfg,
     )
     # Continue the original run for one step (data drawn from the global RNG).
-    expected = train_step(model, optimizer, batch())
+    expected = train_step(model, optimizer, tiny_batch())
     np_draw, py_draw = np.random.rand(), random.random()  # noqa: NPY002 (the global RNG)
 
     torch.manual_seed(123)  # a fresh process would start from anywhere
@@ -71,7 +58,7 @@ def test_resume_continues_exactly(tmp_path: Path) -> None:
     state = restore(checkpoint, model=model2, optimizer=optimizer2, scheduler=scheduler2)
     assert state == TrainState(step=1, epoch=1, samples_seen=2)
     assert scheduler2.last_epoch == 1
-    resumed = train_step(model2, optimizer2, batch())
+    resumed = train_step(model2, optimizer2, tiny_batch())
     assert resumed == pytest.approx(expected, rel=1e-6)
     assert (np.random.rand(), random.random()) == (np_draw, py_draw)  # noqa: NPY002
     for a, b in zip(model.state_dict().values(), model2.state_dict().values(), strict=True):
@@ -125,7 +112,7 @@ def test_a_weight_average_is_what_evaluation_loads_and_a_resume_continues(
     cfg, model, optimizer, scheduler = setup()
     average = WeightAverage(model, decay=0.9)
     for _ in range(2):
-        train_step(model, optimizer, batch())
+        train_step(model, optimizer, tiny_batch())
         scheduler.step()
         average.update(model)
     save_checkpoint(
@@ -155,10 +142,10 @@ def test_a_weight_average_is_what_evaluation_loads_and_a_resume_continues(
     assert average2.updates == 2
     assert_same_weights(average2.model, average.model)
     torch.manual_seed(5)
-    train_step(model, optimizer, batch())
+    train_step(model, optimizer, tiny_batch())
     average.update(model)
     torch.manual_seed(5)
-    train_step(model2, optimizer2, batch())
+    train_step(model2, optimizer2, tiny_batch())
     average2.update(model2)
     assert_same_weights(average2.model, average.model)
 
