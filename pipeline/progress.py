@@ -5,11 +5,12 @@ and rank 0 adds the latest loss and throughput; the driver polls the board from 
 prints one line (``step 120/400  loss 0.0712  41.3 samples/s  ETA 6m47s``) instead of a wall of
 worker logs. After a validation the line also shows its loss and, with ground-truth poses in
 the shards, the pose net's 5-frame ATE as a multiple of a constant straight-ahead step's
-(``val loss 0.0652  ATE5 1.84x straight-ahead: WORSE than a constant step``): a run gone
-degenerate while its training loss looks normal then shows on the terminal, not only in
-mlflow. The board also tells the driver (and tests) where every rank is: its process id, how
-many worker-group attempts there were (a restart after a failure is a new attempt), and the
-step each rank finished at.
+(``val loss 0.0652  ATE5 1.84x straight-ahead: WORSE than a constant step``), and flags a
+depth map gone flat (``depth FLAT (variation 0.07)``, ``pipeline.validation.FLAT_DEPTH_CV``):
+a run gone degenerate while its training loss looks normal then shows on the terminal, not
+only in mlflow. The board also tells the driver (and tests) where every rank is: its process
+id, how many worker-group attempts there were (a restart after a failure is a new attempt),
+and the step each rank finished at.
 
 Posting is fire-and-forget (``.remote()`` without ``ray.get``), so a slow driver never slows
 training down.
@@ -25,7 +26,7 @@ from typing import Any, TextIO
 
 import ray
 
-from pipeline.validation import VS_STRAIGHT
+from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV, VS_STRAIGHT
 
 POLL_INTERVAL_S = 2.0
 # Without a terminal (CI logs, `ray job logs`), print a fresh line at most this often.
@@ -138,6 +139,8 @@ def validation_summary(metrics: dict[str, float]) -> list[str]:
         ratio = metrics[VS_STRAIGHT]
         worse = ": WORSE than a constant step" if ratio > 1.0 else ""
         parts.append(f"ATE5 {ratio:.2f}x straight-ahead{worse}")
+    if metrics.get(DEPTH_VARIATION, FLAT_DEPTH_CV) < FLAT_DEPTH_CV:
+        parts.append(f"depth FLAT (variation {metrics[DEPTH_VARIATION]:.2f})")
     return parts
 
 

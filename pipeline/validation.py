@@ -109,6 +109,22 @@ def resize_depth(depth: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return cv2.resize(depth, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
+# The validation metric: mean over samples of the predicted inverse depth's spatial
+# coefficient of variation (std / mean over the image). Scale-free, needs no ground truth.
+DEPTH_VARIATION = "val_inv_depth_cv"
+# Below this the depth net predicts a (nearly) spatially constant depth map. On the learning
+# benchmark's validation worlds the ground truth's inverse depth has a variation of 0.71 (0.66
+# at least), learned depth maps about 1.0, and the runs whose depth collapsed 0.07 while the
+# pose net explained the road's image motion as a constant pitch of the camera instead.
+FLAT_DEPTH_CV = 0.2
+
+
+def inverse_depth_variation(depth: torch.Tensor) -> torch.Tensor:
+    """(B,) spatial std / mean of the inverse of depth maps (B, 1, H, W)."""
+    inv_depth = 1.0 / depth.flatten(1)
+    return inv_depth.std(dim=1, correction=0) / inv_depth.mean(dim=1)
+
+
 @torch.no_grad()
 def validate(
     model: SfMModel, batches: Iterable[Mapping[str, Any]], device: torch.device | str = "cpu"
@@ -116,8 +132,10 @@ def validate(
     """Validation metrics of ``model`` over ``batches`` (``collate_with_truth`` batches).
 
     Returns:
-        ``val_loss``, ``val_photometric``, ``val_samples``; with GT depth in the shards also
-        ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m, no Garg
+        ``val_loss``, ``val_photometric``, ``val_samples``, ``val_inv_depth_cv`` (the
+        predicted depth's spatial variation, ``inverse_depth_variation``: below
+        ``FLAT_DEPTH_CV`` the depth net has collapsed to a flat map); with GT depth in the
+        shards also ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m, no Garg
         crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
         ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
         pooled over chains) where chains are long enough, with the straight-ahead baseline
@@ -127,7 +145,7 @@ def validate(
     generator = torch.Generator(device=device).manual_seed(VALIDATION_SEED)
     was_training = model.training
     model.eval()
-    totals = {"loss": 0.0, "photometric": 0.0}
+    totals = {"loss": 0.0, "photometric": 0.0, "inv_depth_cv": 0.0}
     count = 0
     sessions, indices, motions, poses, depth_gt, depth_pred = [], [], [], [], [], []
     try:
@@ -141,6 +159,7 @@ def validate(
             size = len(batch["rgb_tgt"])
             totals["loss"] += float(out.loss.total) * size
             totals["photometric"] += float(out.loss.photometric) * size
+            totals["inv_depth_cv"] += float(inverse_depth_variation(out.depth).sum())
             count += size
             predicted_depth = out.depth[:, 0].cpu().numpy()
             motion = out.T_ctx_tgt[:, next_context].double().cpu().numpy()

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 from pipeline.progress import BoardState, ProgressBoard, format_duration, progress_line
-from pipeline.validation import VS_STRAIGHT
+from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV, VS_STRAIGHT
 
 
 @pytest.mark.parametrize(
@@ -162,3 +162,14 @@ def test_progress_line_shows_the_latest_validation_against_straight_ahead() -> N
     board.post_validation({"val_loss": 0.0599, VS_STRAIGHT: 1.84})
     line = progress_line(board.snapshot(), batch_size=4)
     assert line.endswith("ATE5 1.84x straight-ahead: WORSE than a constant step")
+
+
+def test_progress_line_flags_a_flat_depth_map() -> None:
+    board = ProgressBoard()
+    board.join(rank=0, pid=1, start_step=0, total_steps=10)
+    board.post(rank=0, step=5, loss=0.5)
+    board.post_validation({"val_loss": 0.06, DEPTH_VARIATION: 1.02})  # a learned depth map
+    assert progress_line(board.snapshot(), batch_size=4).endswith("val loss 0.0600")
+    board.post_validation({"val_loss": 0.06, DEPTH_VARIATION: FLAT_DEPTH_CV - 0.13})
+    line = progress_line(board.snapshot(), batch_size=4)
+    assert line.endswith("val loss 0.0600  depth FLAT (variation 0.07)")

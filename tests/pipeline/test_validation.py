@@ -24,9 +24,12 @@ from pipeline.config import load_config
 from pipeline.metrics import STRAIGHT_AHEAD_STEP
 from pipeline.trajectory import read_trajectory
 from pipeline.validation import (
+    DEPTH_VARIATION,
+    FLAT_DEPTH_CV,
     ChainedTrajectory,
     chain_samples,
     colorize,
+    inverse_depth_variation,
     pooled_snippet_ate,
     pose_metrics,
     sample_panel,
@@ -278,7 +281,7 @@ def make_batch(
     }
 
 
-BASE_KEYS = {"val_loss", "val_photometric", "val_samples"}
+BASE_KEYS = {"val_loss", "val_photometric", "val_samples", DEPTH_VARIATION}
 DEPTH_KEYS = {"val_abs_rel", "val_a1"}
 ATE3_KEYS = {"val_ate3_mean", "val_ate3_std", "val_ate3_straight"}
 ATE5_KEYS = {"val_ate5_mean", "val_ate5_std", "val_ate5_straight", "val_ate5_vs_straight"}
@@ -298,6 +301,25 @@ def test_without_ground_truth_only_the_objective(model: SfMModel) -> None:
     assert metrics["val_loss"] > 0 and metrics["val_photometric"] > 0
     check_finite(metrics)
     assert model.training
+
+
+def test_inverse_depth_variation_is_scale_free_and_zero_for_a_flat_map() -> None:
+    # A road seen from a car: inverse depth grows linearly from the horizon row down.
+    rows = torch.linspace(0.1, 2.0, 40)
+    road = 1.0 / rows[:, None].expand(40, 30)
+    depth = torch.stack([road, torch.full((40, 30), 5.0), 7.0 * road])[:, None]  # (3, 1, H, W)
+    variation = inverse_depth_variation(depth)
+    expected = rows.numpy().std() / rows.numpy().mean()
+    assert variation[0].item() == pytest.approx(expected, rel=1e-5)
+    assert variation[1].item() == pytest.approx(0.0, abs=1e-6)
+    assert variation[2].item() == pytest.approx(expected, rel=1e-5)  # monocular scale
+    assert expected > FLAT_DEPTH_CV
+
+
+def test_an_untrained_depth_net_reads_as_flat(model: SfMModel) -> None:
+    # A freshly initialised DispNet's sigmoids sit near 0.5 everywhere: the collapsed state.
+    metrics = validate(model, [make_batch(3, seed=1)])
+    assert 0.0 <= metrics[DEPTH_VARIATION] < FLAT_DEPTH_CV
 
 
 def test_losses_are_sample_weighted_means_of_the_batches(model: SfMModel) -> None:
