@@ -60,6 +60,7 @@ from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_tra
 from pipeline.inference import load_model
 from pipeline.job_output import job_result
 from pipeline.metrics import STRAIGHT_AHEAD_STEP, depth_errors, format_metric
+from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV
 
 REPO = Path(__file__).resolve().parents[1]
 CURVES_PNG = REPO / "docs" / "learning_curves.png"
@@ -139,7 +140,7 @@ def schedule_overrides(steps: int, shards: Path, overrides: list[str]) -> list[s
     ``--max-steps`` cuts the preset's epochs short, so its StepLR (halve every 8 of 20
     epochs, the paper's 80 of 200) would never act within a budget of a few epochs; here it
     halves at 40 % and 80 % of every run instead, as the paper's schedule does over its 200
-    epochs. (Without the decay the last checkpoint is wherever lr 2e-3 left it.)
+    epochs. (Without the decay the last checkpoint is wherever the full rates left it.)
     """
     batch_size = load_config("cpu", overrides=overrides).optim.batch_size
     per_epoch = epoch_steps(shards, workers=WORKERS, batch_size=batch_size)
@@ -288,18 +289,20 @@ def _cell(metrics: dict[str, float], key: str, digits: int = 3) -> str:
 
 
 def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
-    """Validation 5-frame ATE and depth abs rel over training steps, one line per run."""
+    """Validation 5-frame ATE, depth abs rel, depth variation and photometric loss over
+    training steps, one line per run."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     client = MlflowClient(tracking_uri=uri)
-    figure = Figure(figsize=(12.0, 4.5), dpi=100)
+    figure = Figure(figsize=(16.0, 4.5), dpi=100)
     FigureCanvasAgg(figure)
-    axes = figure.subplots(1, 3)
+    axes = figure.subplots(1, 4)
     for key, ax, label in (
         ("val_ate5_mean", axes[0], "validation ATE, 5 frames (m)"),
         ("val_abs_rel", axes[1], "validation depth abs rel"),
-        ("val_photometric", axes[2], "validation photometric loss"),
+        (DEPTH_VARIATION, axes[2], "validation inverse-depth variation (std/mean)"),
+        ("val_photometric", axes[3], "validation photometric loss"),
     ):
         for run in runs:
             history = sorted(client.get_metric_history(run.run_id, key), key=lambda m: m.step)
@@ -313,6 +316,9 @@ def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
     if straight:
         axes[0].axhline(straight[-1].value, color="0.4", linestyle="--", linewidth=1,
                         label="constant straight-ahead")  # fmt: skip
+    axes[2].axhline(FLAT_DEPTH_CV, color="0.4", linestyle="--", linewidth=1,
+                    label="below: a flat depth map")  # fmt: skip
+    axes[2].legend(fontsize=7)
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=7)
     figure.tight_layout()
@@ -339,6 +345,22 @@ def _pose_verdict(label: str, model: dict[str, float], straight: dict[str, float
             "(0: a constant motion)."
         )
     )
+
+
+def _flat_depth_verdict(runs: list[ArmRun], uri: str) -> str:
+    """Which runs ended with a flat depth map (last validation's variation below the mark)."""
+    client = MlflowClient(tracking_uri=uri)
+    flat = []
+    for run in runs:
+        history = sorted(client.get_metric_history(run.run_id, DEPTH_VARIATION),
+                         key=lambda m: m.step)  # fmt: skip
+        if history and history[-1].value < FLAT_DEPTH_CV:
+            flat.append(f"{run.name} ({run.steps} steps, {history[-1].value:.2f})")
+    if not flat:
+        return (f"- Depth structure: no run ended with a flat depth map (validation "
+                f"inverse-depth variation below {FLAT_DEPTH_CV:g}).")  # fmt: skip
+    return (f"- Depth COLLAPSED to a flat map (validation inverse-depth variation below "
+            f"{FLAT_DEPTH_CV:g}) in: {'; '.join(flat)}.")  # fmt: skip
 
 
 def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] | None) -> str:
@@ -418,6 +440,7 @@ def benchmark_learning(
         train_baselines = score_baselines(data["train"], train_names)
     minutes = (time.monotonic() - started) / 60
     runs = [main[0]] + [r[0] for r in ablation + swept]
+    optim = load_config("cpu", overrides=common).optim
 
     lines = [
         f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min"
@@ -425,9 +448,9 @@ def benchmark_learning(
         + ")"
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
-        + "; `cpu` preset (lr 2e-3 halved at 40 % and 80 % of each run, smoothness 1e-3, "
-        "GroupNorm in the pose towers, whole-sample mirror p = 0.5, weight average decay "
-        + f"{load_config('cpu', overrides=common).optim.weight_average_decay:g}"
+        + f"; `cpu` preset (lr {optim.lr_depth:g} depth / {optim.lr_pose:g} pose halved at "
+        "40 % and 80 % of each run, smoothness 1e-3, GroupNorm in the pose towers, "
+        f"whole-sample mirror p = 0.5, weight average decay {optim.weight_average_decay:g}"
         + "".join(f", {o}" for o in common)
         + f"), {size.train_worlds} "
         "training worlds, 2 Ray Train workers, batch 4, "
@@ -477,6 +500,7 @@ def benchmark_learning(
         f"- Depth (last checkpoint): {'beats' if depth_beats else 'does NOT beat'} the "
         f"constant-depth baseline (abs rel {_cell(main[1], 'depth_abs_rel')} vs "
         f"{_cell(baselines['constant depth'], 'depth_abs_rel')}).",
+        _flat_depth_verdict(runs, uri),
         f"- Learning curves (validation on a held-out training world, every tenth of each "
         f"run): `docs/{CURVES_PNG.name}`, and the runs themselves in mlflow experiment "
         f"`{EXPERIMENT}`.",

@@ -162,10 +162,19 @@ def cpu_preset() -> TrainConfig:
     - Smoothness weight 1e-3 (monodepth2) instead of 0.1: with 0.1 the depth net collapsed to
       a spatially constant map (held-out abs rel 1.013 = the constant-depth baseline at every
       evaluation) while the pose net still learned; with 1e-3 abs rel fell to 0.23.
-    - Both learning rates 2e-3 instead of 1e-3 / 5e-4: at the paper's rates and batch 4 the
-      pose net's translation stayed near zero for the first 400 steps (held-out 5-frame ATE
-      0.93 m, zero motion 1.00); at 2e-3 it reached 0.024 m by step 1500, past the
-      straight-ahead baseline (0.028 m).
+    - Learning rates 2e-3 (depth) and 1e-3 (pose) instead of 1e-3 / 5e-4: the paper's ratio
+      at twice its rates. At the paper's rates and batch 4 the pose net's translation stayed
+      near zero for the first 400 steps (held-out 5-frame ATE 0.93 m, zero motion 1.00); at
+      2e-3 for both it reached 0.024 m by step 1500, past the straight-ahead baseline (0.028
+      m). But with the pose net as fast as the depth net, some runs fell into a collapse the
+      loss does not show: the pose net explained the road's image motion as a constant
+      downward pitch of the camera (-1 to -2 degrees a frame, growing) before the depth net
+      had any structure, and the depth map stayed flat for good (inverse-depth variation
+      0.05-0.1 instead of ~0.7; ``pipeline.validation.FLAT_DEPTH_CV``). In 400-step probes of
+      the RGB-only + patches arm (48 worlds, seeds 1-6, 2026-12-15) 2 of 6 runs at 2e-3 had
+      a flat depth map at step 200 and one stayed flat; at lr_pose 1e-3 all six had depth
+      structure by step 200 (variation 0.37-0.67). A longer pose warm-up alone (400 steps)
+      still let one of six collapse.
     - A 100-step linear warm-up of both rates (the paper has none): at 2e-3 from the first
       step, Adam's first, sign-like updates sometimes blew the pose net up within 25 steps
       (48 training worlds: mean predicted |t| 3.6 and rotation 80-115 degrees per frame, then
@@ -205,7 +214,7 @@ def cpu_preset() -> TrainConfig:
             epochs=20,
             lr_step_epochs=8.0,
             lr_depth=2e-3,
-            lr_pose=2e-3,
+            lr_pose=1e-3,
             warmup_steps=100,
             weight_average_decay=0.998,
         ),

@@ -40,7 +40,7 @@ def test_cpu_preset_is_small() -> None:
     assert cfg.depth_net.width_mult == 0.5 and cfg.pose_net.width_mult == 0.5
     assert cfg.preset == "cpu"
     assert cfg.loss.smoothness_weight == 1e-3  # see cpu_preset's docstring
-    assert (cfg.optim.lr_depth, cfg.optim.lr_pose) == (2e-3, 2e-3)  # ditto
+    assert (cfg.optim.lr_depth, cfg.optim.lr_pose) == (2e-3, 1e-3)  # ditto
     assert cfg.optim.warmup_steps == 100  # ditto
     assert cfg.loss.ssim_weight == 0.85 and cfg.augment.noise_patches.coverage == (0.2, 0.4)
 
