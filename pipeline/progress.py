@@ -53,6 +53,7 @@ class BoardState:
     samples_per_s: float | None = None
     updated_s: float = 0.0
     validation: dict[str, float] = field(default_factory=dict)  # rank 0's latest
+    collapse: str | None = None  # why training stopped, if a rank's CollapseWatch fired
 
 
 class ProgressBoard:
@@ -94,6 +95,15 @@ class ProgressBoard:
     def post_validation(self, metrics: dict[str, float]) -> None:
         """Rank 0's latest validation metrics (``pipeline.validation.validate``)."""
         self.state.validation = dict(metrics)
+        self.state.updated_s = time.time()
+
+    def post_collapse(self, rank: int, message: str) -> None:
+        """A rank stopped because training collapsed (``TrainingCollapsedError``'s message).
+
+        The first report is kept: under DDP every rank stops at the same step, for the same
+        reason."""
+        if self.state.collapse is None:
+            self.state.collapse = f"rank {rank}: {message}"
         self.state.updated_s = time.time()
 
     def snapshot(self) -> BoardState:

@@ -44,6 +44,7 @@ from pipeline.dataset import (
     make_val_loader,
     shard_urls,
 )
+from pipeline.progress import start_board
 from pipeline.runtime import tune_cpu_runtime
 from pipeline.tracking import NullTracker, Tracker
 from pipeline.validation import sample_panel, validate
@@ -245,7 +246,8 @@ class CollapseWatch:
     near the straight-ahead baseline. Each shows as an exactly-zero gradient at that
     stream's first layer (``input_gradient_norms``), which is what is watched. Under DDP the
     gradients are all-reduced first, so every rank raises at the same step. ``patience`` 0
-    turns the zero-gradient check off (non-finite values always raise).
+    turns the zero-gradient check off (non-finite values always raise). Under Ray Train the
+    ranks then stop and ``fit`` raises, without a retry (see ``fit``).
     """
 
     def __init__(self, patience: int) -> None:
@@ -380,7 +382,16 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
             scheduler.step()
             if average is not None:
                 average.update(model)
-            watch.observe(state.step + 1, terms)
+            try:
+                watch.observe(state.step + 1, terms)
+            except TrainingCollapsedError as error:
+                if board is None:
+                    raise
+                # Raised, Ray Train would retry from the last checkpoint, where the same seeds
+                # replay the same steps into the same collapse. Every rank stops here (under
+                # DDP they all see the same all-reduced gradients) and the driver fails the job.
+                ray.get(board.post_collapse.remote(rank, str(error)))
+                return
             finished = time.perf_counter()
             window.add(finished - waited_since, started - waited_since)
             state.step += 1
@@ -464,7 +475,13 @@ CHECKPOINT_SCORE = "val_loss"
 def fit(cfg: TrainConfig, job: JobSpec, board: Any = None) -> ray.train.Result:
     """Run (or resume) a training job on the current Ray cluster.
 
-    ``board`` is an optional ``pipeline.progress`` board actor the ranks post to.
+    ``board`` is the ``pipeline.progress`` board actor the ranks post to (one is started if
+    none is given).
+
+    Raises:
+        TrainingCollapsedError: a rank's ``CollapseWatch`` fired. The run is not retried
+            (``job.max_failures`` is for crashed workers): the ranks stop at that step, and
+            the last checkpoint stays where it was.
     """
     storage = Path(job.storage)
     if not storage.is_absolute():
@@ -494,4 +511,9 @@ def fit(cfg: TrainConfig, job: JobSpec, board: Any = None) -> ray.train.Result:
             ),
         ),
     )
-    return trainer.fit()
+    board = board if board is not None else start_board()
+    result = trainer.fit()
+    collapse = ray.get(board.snapshot.remote()).collapse
+    if collapse is not None:
+        raise TrainingCollapsedError(collapse)
+    return result

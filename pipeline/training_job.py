@@ -52,7 +52,13 @@ from pipeline.inference import (
 )
 from pipeline.job_output import RESULT_BEST, RESULT_CHECKPOINT, RESULT_RUN
 from pipeline.progress import ProgressPrinter, start_board
-from pipeline.train_loop import CHECKPOINT_SCORE, JobSpec, fit, validation_available
+from pipeline.train_loop import (
+    CHECKPOINT_SCORE,
+    JobSpec,
+    TrainingCollapsedError,
+    fit,
+    validation_available,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_STORAGE = REPO_ROOT / "data" / "runs"
@@ -452,6 +458,14 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
     except JobError:
         tracker.end(tracking.RUN_FAILED)
         raise
+    except TrainingCollapsedError as error:
+        tracker.end(tracking.RUN_FAILED)
+        say(f"{stage}: FAILED, training collapsed: {error}")
+        say(
+            f"{stage}: not retried, since a restart from the last checkpoint would replay the "
+            f"same steps (mlflow run {run_id} marked failed)"
+        )
+        return EXIT_FAILED
     except Exception:
         tracker.end(tracking.RUN_FAILED)
         say(traceback.format_exc())

@@ -135,8 +135,8 @@ def validate(
         ``val_loss``, ``val_photometric``, ``val_samples``, ``val_inv_depth_cv`` (the
         predicted depth's spatial variation, ``inverse_depth_variation``: below
         ``FLAT_DEPTH_CV`` the depth net has collapsed to a flat map); with GT depth in the
-        shards also ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m, no Garg
-        crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
+        shards also ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m,
+        no Garg crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
         ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
         pooled over chains) where chains are long enough, with the straight-ahead baseline
         beside them (``pose_metrics``).

@@ -37,7 +37,7 @@ from pipeline.checkpoint import load_checkpoint
 from pipeline.config import load_config
 from pipeline.job_output import job_result
 from pipeline.progress import start_board
-from pipeline.train_loop import JobSpec, fit
+from pipeline.train_loop import JobSpec, TrainingCollapsedError, fit
 from pipeline.training_job import JobError, check_cluster
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
@@ -264,6 +264,32 @@ def test_a_killed_worker_restarts_from_the_checkpoint_and_finishes(
     # Steps 5.. were replayed after the restart but each step is logged once.
     client = MlflowClient(tracking_uri=uri)
     assert _steps(client, run_id, "loss") == list(range(1, total + 1))
+
+
+def test_a_collapsed_run_stops_at_once_and_is_not_retried(
+    data: dict[str, Path], tmp_path: Path, local_ray: None
+) -> None:
+    # Rates that blow both networks up within a step or two: the loss turns non-finite, or
+    # the depth sigmoids saturate and no gradient reaches the depth net's input any more.
+    overrides = ["optim.lr_depth=1e30", "optim.lr_pose=1e30", "optim.warmup_steps=0",
+                 "optim.collapse_patience=2", "schedule.checkpoint_every=4"]  # fmt: skip
+    cfg = load_config("cpu", path=data["config"], overrides=overrides)
+    job = JobSpec(
+        shards=str(data["fleet"]),
+        storage=str(tmp_path / "runs"),
+        run_name="collapse-test",
+        workers=2,
+        max_steps=12,
+        max_failures=2,  # for crashed workers; a collapse must not use them
+    )
+    board = start_board()
+    with pytest.raises(TrainingCollapsedError, match=r"rank \d: step \d+: "):
+        fit(cfg, job, board)
+    state = ray.get(board.snapshot.remote())
+    assert state.attempts == 1  # no restart from a checkpoint
+    steps = {rank: status.step for rank, status in state.ranks.items()}
+    assert set(steps) == {0, 1}
+    assert not any(status.finished for status in state.ranks.values())
 
 
 def test_more_workers_than_the_cluster_can_place_is_refused(local_ray: None) -> None:

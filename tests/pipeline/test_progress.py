@@ -173,3 +173,11 @@ def test_progress_line_flags_a_flat_depth_map() -> None:
     board.post_validation({"val_loss": 0.06, DEPTH_VARIATION: FLAT_DEPTH_CV - 0.13})
     line = progress_line(board.snapshot(), batch_size=4)
     assert line.endswith("val loss 0.0600  depth FLAT (variation 0.07)")
+
+
+def test_the_first_collapse_report_is_kept() -> None:
+    board = ProgressBoard()
+    assert board.snapshot().collapse is None
+    board.post_collapse(rank=1, message="step 7: loss nan and gradient norm nan ...")
+    board.post_collapse(rank=0, message="step 7: the same, seen by rank 0")
+    assert board.snapshot().collapse == "rank 1: step 7: loss nan and gradient norm nan ..."
