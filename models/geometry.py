@@ -125,6 +125,10 @@ def pixels_to_sampling_grid(pixels: torch.Tensor, height: int, width: int) -> to
     return torch.stack([u, v], dim=-1).reshape(B, height, width, 2)
 
 
+# Where a NaN sampling position is sampled instead (``warp_image``): beyond every edge.
+OUTSIDE_GRID = 2.0
+
+
 def warp_image(
     source: torch.Tensor,
     depth_tgt: torch.Tensor,
@@ -160,14 +164,20 @@ def warp_image(
     points_src = transform_points(T_src_tgt.to(geo_dtype), points_tgt)  # (B, 3, P)
     pixels, z = project(points_src, K)  # (B, 2, P), (B, 1, P)
     grid = pixels_to_sampling_grid(pixels, H, W)  # (B, H, W, 2)
+    # A NaN sampling position (a diverged pose or depth) crashes grid_sample's CPU backward
+    # with a segmentation fault (torch 2.13), which kills the worker instead of raising. It
+    # is sampled from outside the image instead, and its warped value is NaN, so the loss
+    # turns NaN and the collapse check stops the run with a message.
+    lost = grid.isnan().any(dim=-1, keepdim=True)  # (B, H, W, 1)
     warped = F.grid_sample(
         source,
-        grid.to(source.dtype),
+        torch.where(lost, OUTSIDE_GRID, grid).to(source.dtype),
         mode="bilinear",
         padding_mode=padding_mode,
         align_corners=ALIGN_CORNERS,
     )
-    inside = (grid.abs() <= 1.0).all(dim=-1)  # (B, H, W)
+    warped = torch.where(lost.permute(0, 3, 1, 2), torch.nan, warped)
+    inside = (grid.abs() <= 1.0).all(dim=-1)  # (B, H, W), False where NaN
     in_front = z.reshape(B, H, W) > MIN_PROJECTED_DEPTH
     return warped, (inside & in_front).unsqueeze(1)
 

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -284,6 +287,40 @@ def test_gradcheck_warp_image() -> None:
         return warp_image(image, depth, pose_vec_to_transform(pose_vec), K)[0]
 
     assert torch.autograd.gradcheck(warp, (image, depth, pose_vec))
+
+
+NAN_WARP_SCRIPT = """
+import torch
+from models.geometry import pose_vec_to_transform, warp_image
+import sys; sys.path.insert(0, "tests")
+from helpers import make_K
+image = torch.rand(2, 3, 8, 10, requires_grad=True)
+depth = torch.full((2, 1, 8, 10), 5.0, requires_grad=True)
+pose_vec = torch.zeros(2, 6)
+pose_vec[0, 2] = float("nan")  # sample 0 diverged; sample 1 is the identity
+pose_vec.requires_grad_()
+warped, valid = warp_image(image, depth, pose_vec_to_transform(pose_vec), make_K(8, 10, 2))
+assert warped[0].isnan().all() and not valid[0].any(), "a lost warp must be NaN and invalid"
+assert torch.allclose(warped[1], image[1], atol=1e-5), "the other sample is untouched"
+warped.nan_to_num(0.0).sum().backward()  # the backward that crashed
+assert image.grad.isfinite().all() and depth.grad[1].isfinite().all()
+print("survived")
+"""
+
+
+def test_a_nan_pose_gives_a_nan_warp_instead_of_crashing_the_backward() -> None:
+    """torch 2.13's CPU grid_sample backward segfaults on NaN sampling positions (a diverged
+    pose net): the worker died instead of the collapse check raising. In a subprocess, so a
+    regression fails this test instead of killing the test run."""
+    result = subprocess.run(
+        [sys.executable, "-c", NAN_WARP_SCRIPT],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert result.returncode == 0 and "survived" in result.stdout, result.stderr[-2000:]
 
 
 def blob_image(height: int, width: int, center: tuple[float, float], sigma: float) -> torch.Tensor:
