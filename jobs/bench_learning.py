@@ -199,12 +199,15 @@ def reuse_arm(name: str, run_id: str, data: dict[str, Path], root: Path, uri: st
     )
     epochs = client.get_metric_history(run_id, "epoch")
     first_epoch = min((m.step for m in epochs), default=None)
-    if first_epoch != expected:
-        raise ValueError(
-            f"mlflow run {run_id} finished its first epoch at step {first_epoch}; an epoch of "
-            f"this benchmark's data is {expected} steps: other --train-worlds or --quick?"
-        )
     steps = max(m.step for m in client.get_metric_history(run_id, "loss"))
+    # A run shorter than an epoch has no epoch metric; it must then be shorter than this
+    # data's epoch, which is all that can be checked.
+    if first_epoch != expected and not (first_epoch is None and steps < expected):
+        raise ValueError(
+            f"mlflow run {run_id} finished its first epoch at step {first_epoch} ({steps} "
+            f"steps in all); an epoch of this benchmark's data is {expected} steps: other "
+            "--train-worlds or --quick?"
+        )
     folder = root / "reused" / run_id
     last = tracking.download_run_artifacts(uri, run_id, "checkpoint/last", folder)
     best = last
@@ -394,11 +397,17 @@ def benchmark_learning(
     train_worlds: int | None = None,
     overrides: tuple[str, ...] = (),
     main_run: str | None = None,
+    reuse: dict[str, str] | None = None,
 ) -> str:
     """Train, score and tabulate; ``overrides`` (``key=value``) apply to every run alike.
 
     ``main_run``: an mlflow run id of an earlier main run on the same data, scored instead of
-    training the main arm again (e.g. after the scoring of a long run failed)."""
+    training the main arm again (e.g. after the scoring of a long run failed). ``reuse``:
+    the same for ablation and sweep arms, by arm name (``ARMS`` and ``SWEEP`` keys)."""
+    reused_arms = dict(reuse or {})
+    unknown = set(reused_arms) - set(ARMS) - set(SWEEP)
+    if unknown:
+        raise ValueError(f"no arm named {sorted(unknown)}; arms: {[*ARMS, *SWEEP]}")
     main_steps = steps or (150 if quick else 6000)
     arm_steps = (150 if quick else 2000) if arm_steps is None else arm_steps
     started = time.monotonic()
@@ -417,8 +426,11 @@ def benchmark_learning(
             return test, train
 
         def run(name: str, arm_overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
-            schedule = schedule_overrides(budget, data["shards"], common)
-            arm = train_arm(name, [*schedule, *common, *arm_overrides], data, budget, root, uri)
+            if name in reused_arms:
+                arm = reuse_arm(name, reused_arms[name], data, root, uri)
+            else:
+                schedule = schedule_overrides(budget, data["shards"], common)
+                arm = train_arm(name, [*schedule, *common, *arm_overrides], data, budget, root, uri)
             return (arm, *scores(arm.checkpoint))
 
         paper = "two-stream + patches (paper)"
@@ -460,7 +472,14 @@ def benchmark_learning(
         f"10 paths; train: 2 of the training worlds ({size.train_frames} frames of the 00/02 "
         "paths). Snippet ATE "
         "per the SfMLearner protocol (per-snippet least-squares scale); t_rel/r_rel over "
-        "100-800 m segments after the iterative snippet scaling.",
+        "100-800 m segments after the iterative snippet scaling."
+        + (
+            " Arms trained by an earlier invocation and scored here from their mlflow runs: "
+            + "; ".join(f"{name} {run_id}" for name, run_id in reused_arms.items())
+            + "."
+            if reused_arms
+            else ""
+        ),
         "",
         "### The learned model against the baselines",
         "",

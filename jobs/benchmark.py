@@ -165,6 +165,14 @@ def main(argv: list[str] | None = None) -> int:
         help="score this earlier main run (mlflow run id) instead of training it again",
     )
     learning.add_argument(
+        "--reuse",
+        action="append",
+        default=[],
+        metavar="ARM=RUN_ID",
+        help="score this earlier run (mlflow run id) of an ablation or sweep arm instead of "
+        "training it again (repeatable)",
+    )
+    learning.add_argument(
         "--set",
         action="append",
         default=[],
@@ -213,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
             train_worlds=args.train_worlds,
             overrides=tuple(args.set),
             main_run=args.main_run,
+            reuse=dict(item.split("=", 1) for item in args.reuse),
         )
     elif args.name == "gpu":
         from jobs.bench_gpu import benchmark_gpu

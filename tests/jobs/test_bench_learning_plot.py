@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import pytest
 
-from jobs.bench_learning import ArmRun, _flat_depth_verdict, plot_curves
+from jobs.bench_learning import ArmRun, _flat_depth_verdict, benchmark_learning, plot_curves
 from pipeline import tracking
 
 
@@ -47,3 +48,8 @@ def test_flat_depth_verdict_names_the_runs_whose_last_validation_is_flat(tmp_pat
     assert verdict.startswith("- Depth COLLAPSED") and "collapsed (200 steps, 0.07)" in verdict
     assert "learned" not in verdict and "recovered" not in verdict
     assert "no run ended" in _flat_depth_verdict([arms[0], arms[2]], uri)
+
+
+def test_reusing_an_arm_that_does_not_exist_fails_before_any_work() -> None:
+    with pytest.raises(ValueError, match=r"no arm named \['RGB only'\]"):
+        benchmark_learning(False, None, None, reuse={"RGB only": "0123"})
