@@ -43,6 +43,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from mlflow.tracking import MlflowClient
@@ -291,6 +292,11 @@ def _cell(metrics: dict[str, float], key: str, digits: int = 3) -> str:
     return format_metric(metrics.get(key, math.nan), digits)
 
 
+def _history(client: MlflowClient, run_id: str, key: str) -> list[Any]:
+    """A run's logged values of metric ``key``, in step order."""
+    return sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)
+
+
 def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
     """Validation 5-frame ATE, depth abs rel, depth variation and photometric loss over
     training steps, one line per run."""
@@ -308,7 +314,7 @@ def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
         ("val_photometric", axes[3], "validation photometric loss"),
     ):
         for run in runs:
-            history = sorted(client.get_metric_history(run.run_id, key), key=lambda m: m.step)
+            history = _history(client, run.run_id, key)
             if history:
                 ax.plot([m.step for m in history], [m.value for m in history], marker="o",
                         markersize=3, label=f"{run.name} ({run.steps})")  # fmt: skip
@@ -355,8 +361,7 @@ def _flat_depth_verdict(runs: list[ArmRun], uri: str) -> str:
     client = MlflowClient(tracking_uri=uri)
     flat = []
     for run in runs:
-        history = sorted(client.get_metric_history(run.run_id, DEPTH_VARIATION),
-                         key=lambda m: m.step)  # fmt: skip
+        history = _history(client, run.run_id, DEPTH_VARIATION)
         if history and history[-1].value < FLAT_DEPTH_CV:
             flat.append(f"{run.name} ({run.steps} steps, {history[-1].value:.2f})")
     if not flat:

@@ -491,6 +491,8 @@ def fit(cfg: TrainConfig, job: JobSpec, board: Any = None) -> ray.train.Result:
     if job.gpus_per_worker > 0:
         resources["GPU"] = job.gpus_per_worker
     scored = validation_available(cfg, job.shards)
+    # Before the trainer: its workers get the board through their config.
+    board = board if board is not None else start_board()
     trainer = ray.train.torch.TorchTrainer(
         train_loop_per_worker,
         train_loop_config={"cfg": to_dict(cfg), "job": dataclasses.asdict(job), "board": board},
@@ -511,7 +513,6 @@ def fit(cfg: TrainConfig, job: JobSpec, board: Any = None) -> ray.train.Result:
             ),
         ),
     )
-    board = board if board is not None else start_board()
     result = trainer.fit()
     collapse = ray.get(board.snapshot.remote()).collapse
     if collapse is not None:
