@@ -30,7 +30,9 @@ from helpers import free_port
 from mlflow.tracking import MlflowClient
 from PIL import Image
 
-pytestmark = [pytest.mark.slow, pytest.mark.ray]
+# The quick demo plus several page loads, each given more time on a busy machine: past the
+# suite's 600 s default when the machine is loaded (seen once beside a benchmark run).
+pytestmark = [pytest.mark.slow, pytest.mark.ray, pytest.mark.timeout(1800)]
 
 REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = shutil.which("chromium")
