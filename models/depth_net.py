@@ -17,6 +17,7 @@ The heads output the raw sigmoid ``disp`` in (0, 1); ``disp_to_depth`` turns it 
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import torch
@@ -28,6 +29,7 @@ ENCODER_KERNELS = (7, 5, 3, 3, 3, 3, 3)
 DECODER_WIDTHS = (512, 512, 256, 128, 64, 32, 16)  # decoder stage 7 (coarsest) .. stage 1
 NUM_SCALES = 4  # disparity outputs of decoder stages 4, 3, 2, 1
 MIN_CHANNELS = 4
+GROUP_NORM_GROUPS = 16  # packnet's GroupNorm(16, C)
 
 DispMapping = Literal["minmax", "sfmlearner"]
 
@@ -85,19 +87,27 @@ def crop_like(x: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
     return x[..., : reference.shape[-2], : reference.shape[-1]]
 
 
-def _conv_relu(in_ch: int, out_ch: int, kernel: int, stride: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Conv2d(in_ch, out_ch, kernel, stride=stride, padding=(kernel - 1) // 2),
-        nn.ReLU(inplace=True),
-    )
+def group_norm_layer(channels: int) -> nn.GroupNorm:
+    """GroupNorm with ``GROUP_NORM_GROUPS`` groups (fewer when they do not divide ``channels``)."""
+    return nn.GroupNorm(math.gcd(GROUP_NORM_GROUPS, channels), channels)
 
 
-def _upconv_relu(in_ch: int, out_ch: int) -> nn.Sequential:
+def _activated(layer: nn.Module, out_ch: int, norm: bool) -> nn.Sequential:
+    """``layer``, GroupNorm when ``norm``, ReLU. Without the norm the Sequential's indices (and
+    so the state_dict keys) are those of the plain conv + ReLU of earlier checkpoints."""
+    parts = [layer, group_norm_layer(out_ch)] if norm else [layer]
+    return nn.Sequential(*parts, nn.ReLU(inplace=True))
+
+
+def _conv_relu(in_ch: int, out_ch: int, kernel: int, stride: int, norm: bool) -> nn.Sequential:
+    conv = nn.Conv2d(in_ch, out_ch, kernel, stride=stride, padding=(kernel - 1) // 2)
+    return _activated(conv, out_ch, norm)
+
+
+def _upconv_relu(in_ch: int, out_ch: int, norm: bool) -> nn.Sequential:
     # kernel 3, padding 1, output_padding 1 doubles the size exactly (Pinard).
-    return nn.Sequential(
-        nn.ConvTranspose2d(in_ch, out_ch, 3, stride=2, padding=1, output_padding=1),
-        nn.ReLU(inplace=True),
-    )
+    upconv = nn.ConvTranspose2d(in_ch, out_ch, 3, stride=2, padding=1, output_padding=1)
+    return _activated(upconv, out_ch, norm)
 
 
 def init_xavier(module: nn.Module) -> None:
@@ -114,9 +124,11 @@ class DispNet(nn.Module):
 
     Args:
         width_mult: multiplies every channel count (1.0 = the paper's network).
+        group_norm: GroupNorm between every conv and its ReLU (not in the disparity heads);
+            the paper's DispNet has none.
     """
 
-    def __init__(self, *, width_mult: float = 1.0) -> None:
+    def __init__(self, *, width_mult: float = 1.0, group_norm: bool = False) -> None:
         super().__init__()
         enc = [scaled_width(w, width_mult) for w in ENCODER_WIDTHS]
         dec = [scaled_width(w, width_mult) for w in DECODER_WIDTHS]  # stage 7 .. stage 1
@@ -126,7 +138,8 @@ class DispNet(nn.Module):
         for width, kernel in zip(enc, ENCODER_KERNELS, strict=True):
             self.encoder.append(
                 nn.Sequential(
-                    _conv_relu(in_ch, width, kernel, 2), _conv_relu(width, width, kernel, 1)
+                    _conv_relu(in_ch, width, kernel, 2, group_norm),
+                    _conv_relu(width, width, kernel, 1, group_norm),
                 )
             )
             in_ch = width
@@ -140,8 +153,8 @@ class DispNet(nn.Module):
             stage = len(dec) - index  # 7, 6, ..., 1
             skip_ch = enc[stage - 2] if stage >= 2 else 0
             disp_ch = 1 if stage <= 3 else 0
-            self.upconvs.append(_upconv_relu(in_ch, width))
-            self.iconvs.append(_conv_relu(width + skip_ch + disp_ch, width, 3, 1))
+            self.upconvs.append(_upconv_relu(in_ch, width, group_norm))
+            self.iconvs.append(_conv_relu(width + skip_ch + disp_ch, width, 3, 1, group_norm))
             in_ch = width
 
         # Heads after iconv4, iconv3, iconv2, iconv1, i.e. decoder indices 3, 4, 5, 6.

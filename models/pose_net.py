@@ -21,20 +21,18 @@ Decisions the paper leaves open (METHOD.md f.1, f.3), each a constructor argumen
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
 import torch
 from torch import nn
 
-from models.depth_net import init_xavier, scaled_width
+from models.depth_net import group_norm_layer, init_xavier, scaled_width
 
 TOWER_WIDTHS = (16, 32, 64, 128, 256, 256, 256)
 TOWER_KERNELS = (7, 5, 3, 3, 3, 3, 3)
 POSE_DOF = 6
 RGB_PAIR_CHANNELS = 6
 DEPTH_PAIR_CHANNELS = 2
-GROUP_NORM_GROUPS = 16
 
 # Keeps the initial predicted motion near identity, which stabilises early training
 # (SfMLearner; monodepth2 #260: it only matters early on).
@@ -54,7 +52,7 @@ class PoseTower(nn.Module):
             out_ch = scaled_width(width, width_mult)
             layers.append(nn.Conv2d(in_ch, out_ch, kernel, stride=2, padding=(kernel - 1) // 2))
             if group_norm:
-                layers.append(nn.GroupNorm(math.gcd(GROUP_NORM_GROUPS, out_ch), out_ch))
+                layers.append(group_norm_layer(out_ch))
             layers.append(nn.ReLU(inplace=True))
             in_ch = out_ch
         self.layers = nn.Sequential(*layers)

@@ -22,7 +22,7 @@ Spec = TypeVar("Spec", NoisePatchSpec, ColorJitterSpec)
 
 
 def build_depth_net(cfg: TrainConfig) -> DispNet:
-    return DispNet(width_mult=cfg.depth_net.width_mult)
+    return DispNet(width_mult=cfg.depth_net.width_mult, group_norm=cfg.depth_net.group_norm)
 
 
 def build_pose_net(cfg: TrainConfig) -> PoseNet:

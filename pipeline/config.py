@@ -37,6 +37,7 @@ class DataConfig:
 @dataclass(**_FROZEN)
 class DepthNetConfig:
     width_mult: float = 1.0  # channel multiplier; 1.0 is the paper's DispNet
+    group_norm: bool = False  # GroupNorm after every conv (packnet) or none (the paper's DispNet)
     disp_mapping: Literal["minmax", "sfmlearner"] = "minmax"  # sigmoid -> depth (METHOD a.2)
     min_depth: float = 0.1  # monodepth2's range; bounds depth for the minmax mapping
     max_depth: float = 100.0
@@ -186,6 +187,16 @@ def cpu_preset() -> TrainConfig:
       biases) for every frame pair; that constant still scored 0.89x the straight-ahead
       baseline's snippet ATE, which hid it. With GroupNorm the towers stay alive and the
       predicted turns follow the true ones (per-frame yaw correlation ~0.5 by step 600).
+    - GroupNorm between conv and ReLU in the depth net too (packnet; the paper's DispNet has
+      none): without it a 6000-step run of the main arm (seed 2, 48 worlds, 2 workers,
+      2026-12-18) kept a flat depth map for good (validation inverse-depth variation 0.04 at
+      step 600, 0.05 at 1200; ATE5 0.26-0.32 m against straight-ahead's 0.034), its
+      photometric loss flat at ~0.06 from step 20 on. Its deep encoder had died: in the
+      fourth to seventh encoder stages 2-12 % of the channels were ever active on test
+      frames (about 95 % at initialisation), so the depth net saw only local texture
+      through the skips. With GroupNorm the same seed had depth structure by step 100
+      (variation 0.44, 0.75 at step 300) and validation ATE5 0.027 m by step 400 (0.79x
+      straight-ahead); seeds 1 and 3 too (BENCHMARKS.md "learning").
     - Whole-sample mirror with probability 0.5 (monodepth2; the paper is silent): the
       synthetic streets, like real ones, are not left-right symmetric (right-hand traffic,
       parking mostly on the right), and without the mirror the pose net learned a turn
@@ -205,7 +216,7 @@ def cpu_preset() -> TrainConfig:
         preset="cpu",
         experiment_name="twostream-cpu",
         data=DataConfig(height=128, width=128),
-        depth_net=DepthNetConfig(width_mult=0.5),
+        depth_net=DepthNetConfig(width_mult=0.5, group_norm=True),
         pose_net=PoseNetConfig(width_mult=0.5, group_norm=True),
         loss=LossConfig(smoothness_weight=1e-3),
         augment=AugmentConfig(mirror_probability=0.5),

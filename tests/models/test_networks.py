@@ -60,6 +60,24 @@ def test_width_multiplier_shrinks_network() -> None:
     assert 0.2 < half / full < 0.3  # channels halve, conv weights quarter
 
 
+def test_dispnet_group_norm_sits_between_every_conv_and_its_relu() -> None:
+    plain, normed = DispNet(width_mult=0.25), DispNet(width_mult=0.25, group_norm=True)
+    convs = (torch.nn.Conv2d, torch.nn.ConvTranspose2d)
+    for net, expected in ((plain, 0), (normed, 1)):
+        blocks = [m for m in net.modules() if isinstance(m, torch.nn.Sequential)
+                  and isinstance(m[0], convs) and isinstance(m[-1], torch.nn.ReLU)]  # fmt: skip
+        assert len(blocks) == 2 * 7 + 2 * 7  # encoder conv pairs, decoder upconvs and iconvs
+        for block in blocks:
+            norms = [m for m in block if isinstance(m, torch.nn.GroupNorm)]
+            assert len(norms) == expected
+            assert all(n.num_channels == block[0].out_channels for n in norms)
+    # The plain net's parameter names are those of every checkpoint written before the option.
+    assert set(plain.state_dict()) <= set(normed.state_dict())
+    with torch.no_grad():
+        disps = normed(torch.rand(2, 3, 64, 64))
+    assert [tuple(d.shape) for d in disps] == [(2, 1, 64 // 2**s, 64 // 2**s) for s in range(4)]
+
+
 def test_disp_to_depth_mappings() -> None:
     disp = torch.tensor([0.0, 0.5, 1.0]).view(1, 1, 1, 3)
     depth = disp_to_depth(disp, mapping="minmax", min_depth=0.1, max_depth=100.0)

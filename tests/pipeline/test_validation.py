@@ -316,9 +316,15 @@ def test_inverse_depth_variation_is_scale_free_and_zero_for_a_flat_map() -> None
     assert expected > FLAT_DEPTH_CV
 
 
-def test_an_untrained_depth_net_reads_as_flat(model: SfMModel) -> None:
-    # A freshly initialised DispNet's sigmoids sit near 0.5 everywhere: the collapsed state.
-    metrics = validate(model, [make_batch(3, seed=1)])
+def test_an_untrained_depth_net_reads_as_flat() -> None:
+    # A freshly initialised DispNet without normalisation (the paper's) has its sigmoids near
+    # 0.5 everywhere: the collapsed state. (GroupNorm, the cpu preset's, rescales every layer's
+    # activations, so its untrained output already varies over the image.)
+    torch.manual_seed(0)
+    cfg = load_config("cpu", overrides=[f"data.height={HEIGHT}", f"data.width={WIDTH}",
+                                        "depth_net.width_mult=0.25", "pose_net.width_mult=0.25",
+                                        "depth_net.group_norm=false"])  # fmt: skip
+    metrics = validate(build_sfm_model(cfg), [make_batch(3, seed=1)])
     assert 0.0 <= metrics[DEPTH_VARIATION] < FLAT_DEPTH_CV
 
 
