@@ -6,7 +6,9 @@ prints one line (``step 120/400  loss 0.0712  41.3 samples/s  ETA 6m47s``) inste
 worker logs. After a validation the line also shows its loss and, with ground-truth poses in
 the shards, the pose net's 5-frame ATE as a multiple of a constant straight-ahead step's
 (``val loss 0.0652  ATE5 1.84x straight-ahead: WORSE than a constant step``), and flags a
-depth map gone flat (``depth FLAT (variation 0.07)``, ``pipeline.validation.FLAT_DEPTH_CV``):
+depth map gone flat (``depth FLAT (variation 0.07)``, ``pipeline.validation.FLAT_DEPTH_CV``)
+and a network with a dead layer (``depth_net layer DEAD (2% of its channels fire)``,
+``pipeline.validation.DEAD_LAYER_SHARE``):
 a run gone degenerate while its training loss looks normal then shows on the terminal, not
 only in mlflow. The board also tells the driver (and tests) where every rank is: its process
 id, how many worker-group attempts there were (a restart after a failure is a new attempt),
@@ -26,7 +28,13 @@ from typing import Any, TextIO
 
 import ray
 
-from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV, VS_STRAIGHT
+from pipeline.validation import (
+    DEAD_LAYER_SHARE,
+    DEPTH_VARIATION,
+    FLAT_DEPTH_CV,
+    LIVE_CHANNELS,
+    VS_STRAIGHT,
+)
 
 POLL_INTERVAL_S = 2.0
 # Without a terminal (CI logs, `ray job logs`), print a fresh line at most this often.
@@ -151,6 +159,9 @@ def validation_summary(metrics: dict[str, float]) -> list[str]:
         parts.append(f"ATE5 {ratio:.2f}x straight-ahead{worse}")
     if metrics.get(DEPTH_VARIATION, FLAT_DEPTH_CV) < FLAT_DEPTH_CV:
         parts.append(f"depth FLAT (variation {metrics[DEPTH_VARIATION]:.2f})")
+    for network, key in LIVE_CHANNELS.items():
+        if metrics.get(key, DEAD_LAYER_SHARE) < DEAD_LAYER_SHARE:
+            parts.append(f"{network} layer DEAD ({metrics[key]:.0%} of its channels fire)")
     return parts
 
 

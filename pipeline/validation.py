@@ -125,6 +125,62 @@ def inverse_depth_variation(depth: torch.Tensor) -> torch.Tensor:
     return inv_depth.std(dim=1, correction=0) / inv_depth.mean(dim=1)
 
 
+# Validation metrics: per network, the share of channels that are ever active (ReLU output
+# above zero at some pixel of some validation sample) in its least active ReLU layer. Near 1 at
+# initialisation; near 0 when a layer died, which the gradients alone may not show (a dead
+# depth encoder still passes gradient through its skip connections).
+LIVE_CHANNELS = {
+    "depth_net": "val_depth_net_live_channels",
+    "pose_net": "val_pose_net_live_channels",
+}
+# Below this share a layer has died. On 16 test frames of the learning benchmark, the depth
+# net of a healthy 6000-step run had 0.32 in its least active layer (the deepest encoder
+# stage, 1x1 at 128x128), that of the run whose depth encoder died 0.02 in several layers.
+DEAD_LAYER_SHARE = 0.1
+
+
+class LiveChannels:
+    """Records, while active, which channels of every ReLU in ``networks`` fire at all.
+
+    A context manager: forward hooks are attached on entry and removed on exit;
+    ``least_live_share()`` is then the share of ever-active channels of the network's least
+    active ReLU layer.
+    """
+
+    def __init__(self, networks: Mapping[str, torch.nn.Module]) -> None:
+        self.networks = dict(networks)
+        self.fired: dict[str, dict[str, torch.Tensor]] = {name: {} for name in self.networks}
+        self._handles: list[Any] = []
+
+    def __enter__(self) -> LiveChannels:
+        for network, module in self.networks.items():
+            for name, layer in module.named_modules():
+                if isinstance(layer, torch.nn.ReLU):
+                    self._handles.append(layer.register_forward_hook(self._hook(network, name)))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for handle in self._handles:
+            handle.remove()
+        self._handles.clear()
+
+    def _hook(self, network: str, layer: str):
+        def record(module: torch.nn.Module, inputs: Any, output: torch.Tensor) -> None:
+            fired = (output.detach() > 0).flatten(2).any(dim=2).any(dim=0)  # (C,)
+            seen = self.fired[network].get(layer)
+            self.fired[network][layer] = fired if seen is None else seen | fired
+
+        return record
+
+    def least_live_share(self) -> dict[str, float]:
+        """Per network with at least one ReLU that ran: min over layers of the live share."""
+        return {
+            network: min(float(fired.float().mean()) for fired in layers.values())
+            for network, layers in self.fired.items()
+            if layers
+        }
+
+
 @torch.no_grad()
 def validate(
     model: SfMModel, batches: Iterable[Mapping[str, Any]], device: torch.device | str = "cpu"
@@ -134,7 +190,9 @@ def validate(
     Returns:
         ``val_loss``, ``val_photometric``, ``val_samples``, ``val_inv_depth_cv`` (the
         predicted depth's spatial variation, ``inverse_depth_variation``: below
-        ``FLAT_DEPTH_CV`` the depth net has collapsed to a flat map); with GT depth in the
+        ``FLAT_DEPTH_CV`` the depth net has collapsed to a flat map),
+        ``val_depth_net_live_channels`` and ``val_pose_net_live_channels`` (``LiveChannels``:
+        below ``DEAD_LAYER_SHARE`` a layer of that network has died); with GT depth in the
         shards also ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m,
         no Garg crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
         ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
@@ -148,14 +206,16 @@ def validate(
     totals = {"loss": 0.0, "photometric": 0.0, "inv_depth_cv": 0.0}
     count = 0
     sessions, indices, motions, poses, depth_gt, depth_pred = [], [], [], [], [], []
+    live = LiveChannels({"depth_net": model.depth_net, "pose_net": model.pose_net})
     try:
         for batch in batches:
-            out = model(
-                batch["rgb_tgt"].to(device),
-                batch["rgb_ctx"].to(device),
-                batch["K"].to(device),
-                generator=generator,
-            )
+            with live:
+                out = model(
+                    batch["rgb_tgt"].to(device),
+                    batch["rgb_ctx"].to(device),
+                    batch["K"].to(device),
+                    generator=generator,
+                )
             size = len(batch["rgb_tgt"])
             totals["loss"] += float(out.loss.total) * size
             totals["photometric"] += float(out.loss.photometric) * size
@@ -179,6 +239,7 @@ def validate(
         raise ValueError("validation got no samples")
     metrics = {f"val_{name}": value / count for name, value in totals.items()}
     metrics["val_samples"] = float(count)
+    metrics |= {LIVE_CHANNELS[net]: share for net, share in live.least_live_share().items()}
     if depth_gt:
         depth = eigen_depth_metrics(depth_gt, depth_pred, garg_crop=False).metrics
         metrics |= {"val_abs_rel": depth["abs_rel"], "val_a1": depth["a1"]}

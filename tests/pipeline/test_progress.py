@@ -9,7 +9,13 @@ from __future__ import annotations
 import pytest
 
 from pipeline.progress import BoardState, ProgressBoard, format_duration, progress_line
-from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV, VS_STRAIGHT
+from pipeline.validation import (
+    DEAD_LAYER_SHARE,
+    DEPTH_VARIATION,
+    FLAT_DEPTH_CV,
+    LIVE_CHANNELS,
+    VS_STRAIGHT,
+)
 
 
 @pytest.mark.parametrize(
@@ -173,6 +179,20 @@ def test_progress_line_flags_a_flat_depth_map() -> None:
     board.post_validation({"val_loss": 0.06, DEPTH_VARIATION: FLAT_DEPTH_CV - 0.13})
     line = progress_line(board.snapshot(), batch_size=4)
     assert line.endswith("val loss 0.0600  depth FLAT (variation 0.07)")
+
+
+def test_progress_line_flags_a_network_with_a_dead_layer() -> None:
+    board = ProgressBoard()
+    board.join(rank=0, pid=1, start_step=0, total_steps=10)
+    board.post(rank=0, step=5, loss=0.5)
+    alive = dict.fromkeys(LIVE_CHANNELS.values(), 0.9)
+    board.post_validation({"val_loss": 0.06, **alive})
+    assert progress_line(board.snapshot(), batch_size=4).endswith("val loss 0.0600")
+    dead = alive | {LIVE_CHANNELS["depth_net"]: 0.02}
+    assert DEAD_LAYER_SHARE > 0.02
+    board.post_validation({"val_loss": 0.06, **dead})
+    line = progress_line(board.snapshot(), batch_size=4)
+    assert line.endswith("val loss 0.0600  depth_net layer DEAD (2% of its channels fire)")
 
 
 def test_the_first_collapse_report_is_kept() -> None:

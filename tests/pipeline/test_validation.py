@@ -24,8 +24,10 @@ from pipeline.config import load_config
 from pipeline.metrics import STRAIGHT_AHEAD_STEP
 from pipeline.trajectory import read_trajectory
 from pipeline.validation import (
+    DEAD_LAYER_SHARE,
     DEPTH_VARIATION,
     FLAT_DEPTH_CV,
+    LIVE_CHANNELS,
     ChainedTrajectory,
     chain_samples,
     colorize,
@@ -224,19 +226,17 @@ def test_a_single_sample_is_a_two_frame_chain() -> None:
 # validate -----------------------------------------------------------------------------------
 
 
+def tiny_model(*overrides: str) -> SfMModel:
+    """The cpu preset's model at the test size and a quarter of its widths, seeded."""
+    torch.manual_seed(0)
+    sizes = [f"data.height={HEIGHT}", f"data.width={WIDTH}"]
+    widths = ["depth_net.width_mult=0.25", "pose_net.width_mult=0.25"]
+    return build_sfm_model(load_config("cpu", overrides=[*sizes, *widths, *overrides]))
+
+
 @pytest.fixture(scope="module")
 def model() -> SfMModel:
-    torch.manual_seed(0)
-    cfg = load_config(
-        "cpu",
-        overrides=[
-            f"data.height={HEIGHT}",
-            f"data.width={WIDTH}",
-            "depth_net.width_mult=0.25",
-            "pose_net.width_mult=0.25",
-        ],
-    )
-    return build_sfm_model(cfg)
+    return tiny_model()
 
 
 def make_batch(
@@ -281,7 +281,7 @@ def make_batch(
     }
 
 
-BASE_KEYS = {"val_loss", "val_photometric", "val_samples", DEPTH_VARIATION}
+BASE_KEYS = {"val_loss", "val_photometric", "val_samples", DEPTH_VARIATION, *LIVE_CHANNELS.values()}
 DEPTH_KEYS = {"val_abs_rel", "val_a1"}
 ATE3_KEYS = {"val_ate3_mean", "val_ate3_std", "val_ate3_straight"}
 ATE5_KEYS = {"val_ate5_mean", "val_ate5_std", "val_ate5_straight", "val_ate5_vs_straight"}
@@ -320,12 +320,27 @@ def test_an_untrained_depth_net_reads_as_flat() -> None:
     # A freshly initialised DispNet without normalisation (the paper's) has its sigmoids near
     # 0.5 everywhere: the collapsed state. (GroupNorm, the cpu preset's, rescales every layer's
     # activations, so its untrained output already varies over the image.)
-    torch.manual_seed(0)
-    cfg = load_config("cpu", overrides=[f"data.height={HEIGHT}", f"data.width={WIDTH}",
-                                        "depth_net.width_mult=0.25", "pose_net.width_mult=0.25",
-                                        "depth_net.group_norm=false"])  # fmt: skip
-    metrics = validate(build_sfm_model(cfg), [make_batch(3, seed=1)])
+    untrained = tiny_model("depth_net.group_norm=false")
+    metrics = validate(untrained, [make_batch(3, seed=1)])
     assert 0.0 <= metrics[DEPTH_VARIATION] < FLAT_DEPTH_CV
+
+
+def test_live_channels_see_a_layer_die() -> None:
+    sfm = tiny_model()
+    healthy = validate(sfm, [make_batch(2, seed=1)])
+    for key in LIVE_CHANNELS.values():
+        assert DEAD_LAYER_SHARE < healthy[key] <= 1.0
+    # Kill one deep encoder stage: a large negative bias after its GroupNorm turns every
+    # ReLU of the stage off for every input, as the dead encoders of collapsed runs were.
+    _, norm, relu = sfm.depth_net.encoder[4][1]
+    assert isinstance(norm, torch.nn.GroupNorm) and isinstance(relu, torch.nn.ReLU)
+    with torch.no_grad():
+        norm.bias.fill_(-100.0)
+    dead = validate(sfm, [make_batch(2, seed=1)])
+    assert dead[LIVE_CHANNELS["depth_net"]] == 0.0
+    assert dead[LIVE_CHANNELS["pose_net"]] == pytest.approx(healthy[LIVE_CHANNELS["pose_net"]])
+    # The hooks are gone after validation: a plain forward pass records nothing more.
+    assert not any(m._forward_hooks for m in sfm.modules())
 
 
 def test_losses_are_sample_weighted_means_of_the_batches(model: SfMModel) -> None:
