@@ -466,7 +466,8 @@ def benchmark_learning(
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
         + f"; `cpu` preset (lr {optim.lr_depth:g} depth / {optim.lr_pose:g} pose halved at "
-        "40 % and 80 % of each run, smoothness 1e-3, GroupNorm in the pose towers, "
+        "40 % and 80 % of each run, smoothness 1e-3, GroupNorm in the depth net and the pose "
+        "towers, "
         f"whole-sample mirror p = 0.5, weight average decay {optim.weight_average_decay:g}"
         + "".join(f", {o}" for o in common)
         + f"), {size.train_worlds} "
