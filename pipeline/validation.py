@@ -206,33 +206,33 @@ def validate(
     totals = {"loss": 0.0, "photometric": 0.0, "inv_depth_cv": 0.0}
     count = 0
     sessions, indices, motions, poses, depth_gt, depth_pred = [], [], [], [], [], []
-    live = LiveChannels({"depth_net": model.depth_net, "pose_net": model.pose_net})
+    live = LiveChannels({network: getattr(model, network) for network in LIVE_CHANNELS})
     try:
-        for batch in batches:
-            with live:
+        with live:  # hooks on for the whole pass, removed even if it fails
+            for batch in batches:
                 out = model(
                     batch["rgb_tgt"].to(device),
                     batch["rgb_ctx"].to(device),
                     batch["K"].to(device),
                     generator=generator,
                 )
-            size = len(batch["rgb_tgt"])
-            totals["loss"] += float(out.loss.total) * size
-            totals["photometric"] += float(out.loss.photometric) * size
-            totals["inv_depth_cv"] += float(inverse_depth_variation(out.depth).sum())
-            count += size
-            predicted_depth = out.depth[:, 0].cpu().numpy()
-            motion = out.T_ctx_tgt[:, next_context].double().cpu().numpy()
-            for i in range(size):
-                if batch["depth_gt"][i] is not None:
-                    gt = batch["depth_gt"][i]
-                    depth_gt.append(gt)
-                    depth_pred.append(resize_depth(predicted_depth[i], gt.shape))
-                if batch["poses"][i] is not None:
-                    sessions.append(batch["session"][i])
-                    indices.append(tuple(batch["frame_indices"][i]))
-                    motions.append(motion[i])
-                    poses.append(batch["poses"][i])
+                size = len(batch["rgb_tgt"])
+                totals["loss"] += float(out.loss.total) * size
+                totals["photometric"] += float(out.loss.photometric) * size
+                totals["inv_depth_cv"] += float(inverse_depth_variation(out.depth).sum())
+                count += size
+                predicted_depth = out.depth[:, 0].cpu().numpy()
+                motion = out.T_ctx_tgt[:, next_context].double().cpu().numpy()
+                for i in range(size):
+                    if batch["depth_gt"][i] is not None:
+                        gt = batch["depth_gt"][i]
+                        depth_gt.append(gt)
+                        depth_pred.append(resize_depth(predicted_depth[i], gt.shape))
+                    if batch["poses"][i] is not None:
+                        sessions.append(batch["session"][i])
+                        indices.append(tuple(batch["frame_indices"][i]))
+                        motions.append(motion[i])
+                        poses.append(batch["poses"][i])
     finally:
         model.train(was_training)
     if count == 0:
