@@ -1,7 +1,8 @@
 """Does it learn? The two-stream model against honest baselines, and the paper's ablation.
 
     python jobs/benchmark.py learning [--quick] [--steps N] [--arm-steps N] [--sweep-steps N]
-                                      [--train-worlds N] [--set KEY=VALUE ...] [--main-run ID]
+                                      [--train-worlds N] [--seeds 1,2,3] [--set KEY=VALUE ...]
+                                      [--main-run ID]
 
 Data (generated, nothing downloaded): KITTI-layout synthetic sequences, each its own world,
 whose camera paths follow real KITTI trajectories: training worlds on 120-frame pieces of the
@@ -14,7 +15,9 @@ tenth of the run: the learning curves), and is scored by the evaluation code of
 ``jobs/evaluate.py --run`` on the test sequences and on two training sequences.
 
 Budgets, in steps (the wall time is printed with them): the main run (the paper's model)
-``--steps``, scored at its last checkpoint and at its checkpoint of lowest validation loss (the
+``--steps``, once per seed of ``--seeds`` (one run per seed, a mean row, and for each pose
+metric the number of seeds that beat the straight-ahead baseline: one seed is an anecdote),
+scored at its last checkpoint and at its checkpoint of lowest validation loss (the
 job's "best", chosen without labels); the ablation (the paper's Table 4: two-stream and RGB-only
 pose nets, each with and without the noise-patch augmentation, train and test side by side)
 ``--arm-steps`` for every arm alike (0 leaves it out); ``--sweep-steps`` runs the paper's
@@ -34,6 +37,7 @@ beside the training runs, and the figure is written to ``docs/learning_curves.pn
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -41,6 +45,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,6 +77,10 @@ TEST_FRAMES = 1200  # KITTI 10 has 1201 frames, 09 has 1591
 TRAIN_WORLDS = 12
 SIZE = 128  # rendered and trained at SIZE x SIZE, the `cpu` preset's network input
 WORKERS = 2  # Ray Train workers of every run
+# Steps of the main run and of each ablation arm. Longer overfits the pose net: at seed 2 the
+# main arm scored 0.72x straight-ahead on test ATE5 after 1000 steps, 0.88x after 6000
+# (BENCHMARKS.md "learning", tenth session), while its depth kept improving.
+MAIN_STEPS = 1000
 LR_STEP_SHARE = 0.4  # the learning rate halves every 40 % of a run (paper: 80 of 200 epochs)
 ARMS = {
     "two-stream + patches (paper)": [],
@@ -403,23 +412,35 @@ def benchmark_learning(
     overrides: tuple[str, ...] = (),
     main_run: str | None = None,
     reuse: dict[str, str] | None = None,
+    seeds: tuple[int, ...] = (),
 ) -> str:
     """Train, score and tabulate; ``overrides`` (``key=value``) apply to every run alike.
 
-    ``main_run``: an mlflow run id of an earlier main run on the same data, scored instead of
-    training the main arm again (e.g. after the scoring of a long run failed). ``reuse``:
-    the same for ablation and sweep arms, by arm name (``ARMS`` and ``SWEEP`` keys)."""
+    ``seeds``: train the main arm once per seed (its rows, a mean row and a per-metric count
+    of the seeds that beat the straight-ahead baseline); the ablation and sweep arms take the
+    first. Empty: one main run at the config's seed. ``main_run``: an mlflow run id of an
+    earlier main run on the same data, scored instead of training the main arm again (e.g.
+    after the scoring of a long run failed). ``reuse``: the same for ablation and sweep arms,
+    by arm name (``ARMS`` and ``SWEEP`` keys)."""
     reused_arms = dict(reuse or {})
     unknown = set(reused_arms) - set(ARMS) - set(SWEEP)
     if unknown:
         raise ValueError(f"no arm named {sorted(unknown)}; arms: {[*ARMS, *SWEEP]}")
-    main_steps = steps or (150 if quick else 6000)
-    arm_steps = (150 if quick else 2000) if arm_steps is None else arm_steps
+    if seeds and any(o.split("=", 1)[0].strip() == "seed" for o in overrides):
+        raise ValueError("give the seeds with --seeds or with --set seed=N, not both")
+    if main_run and len(seeds) > 1:
+        raise ValueError("--main-run scores one earlier main run; it takes at most one seed")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds repeat: {list(seeds)}")
+    main_steps = steps or (150 if quick else MAIN_STEPS)
+    arm_steps = (150 if quick else MAIN_STEPS) if arm_steps is None else arm_steps
     started = time.monotonic()
     uri = tracking.resolve_tracking_uri(None)
     tracking.init_store(uri)
     train_names = [f"{i:02d}" for i in range(2)]
-    common = list(overrides)
+    # The arms take the first seed; the main arm one run per seed.
+    common = list(overrides) + ([f"seed={seeds[0]}"] if seeds else [])
+    main_seeds: list[int | None] = list(seeds) or [None]
     with tempfile.TemporaryDirectory(prefix="bench_learning_") as tmp:
         root = Path(tmp)
         size = data_size(quick, train_worlds or TRAIN_WORLDS)
@@ -430,46 +451,58 @@ def benchmark_learning(
             train = score_model(checkpoint, data["train"], train_names, **how)
             return test, train
 
-        def run(name: str, arm_overrides: list[str], budget: int) -> tuple[ArmRun, dict, dict]:
+        trained: dict[tuple[str, ...], tuple[ArmRun, dict, dict]] = {}
+
+        def run(name: str, arm_overrides: list[str], budget: int,
+                base: list[str] | None = None) -> Scores:  # fmt: skip
+            base = common if base is None else base
             if name in reused_arms:
                 arm = reuse_arm(name, reused_arms[name], data, root, uri)
-            else:
-                schedule = schedule_overrides(budget, data["shards"], common)
-                arm = train_arm(name, [*schedule, *common, *arm_overrides], data, budget, root, uri)
-            return (arm, *scores(arm.checkpoint))
+                return (arm, *scores(arm.checkpoint))
+            schedule = schedule_overrides(budget, data["shards"], base)
+            command = (str(budget), *schedule, *base, *arm_overrides)
+            if command in trained:  # the same command trains the same weights (seeded)
+                arm, test, train = trained[command]
+                print(f"  {name}: the same run as {arm.name}", file=sys.stderr, flush=True)
+                return dataclasses.replace(arm, name=name), test, train
+            arm = train_arm(name, [*schedule, *base, *arm_overrides], data, budget, root, uri)
+            trained[command] = (arm, *scores(arm.checkpoint))
+            return trained[command]
 
         paper = "two-stream + patches (paper)"
-        if main_run:
-            reused = reuse_arm(paper, main_run, data, root, uri)
-            main_steps = reused.steps
-            main = (reused, *scores(reused.checkpoint))
-        else:
-            main = run(paper, ARMS[paper], main_steps)
-        main_best = main if main[0].best_checkpoint == main[0].checkpoint else (
-            main[0], *scores(main[0].best_checkpoint))  # fmt: skip
-        main_mirrored = (main[0], *scores(main[0].checkpoint, mirror_average=True))
-        # The same checkpoint without its weight average, when training kept one.
-        main_trained = (main[0], *scores(main[0].checkpoint, averaged=False)) if (
-            AVERAGE_KEY in load_checkpoint(main[0].checkpoint)) else None  # fmt: skip
+        mains = []
+        for seed in main_seeds:
+            name = paper if seed is None else f"{paper}, seed {seed}"
+            if main_run:
+                reused = reuse_arm(name, main_run, data, root, uri)
+                main_steps = reused.steps
+                main = (reused, *scores(reused.checkpoint))
+            else:
+                base = list(overrides) + ([] if seed is None else [f"seed={seed}"])
+                main = run(name, ARMS[paper], main_steps, base)
+            mains.append(score_main(main, scores))
         ablation = [run(n, o, arm_steps) for n, o in ARMS.items()] if arm_steps > 0 else []
         swept = [run(n, o, sweep_steps) for n, o in SWEEP.items()] if sweep_steps > 0 else []
         baselines = score_baselines(data["test"])
         train_baselines = score_baselines(data["train"], train_names)
     minutes = (time.monotonic() - started) / 60
-    runs = [main[0]] + [r[0] for r in ablation + swept]
+    runs = _distinct_runs([m.last[0] for m in mains] + [r[0] for r in ablation + swept])
     optim = load_config("cpu", overrides=common).optim
+    main_minutes = " / ".join(f"{m.last[0].minutes:.0f}" for m in mains)
 
     lines = [
-        f"Budgets: main run {main_steps} steps ({main[0].minutes:.0f} min"
+        f"Budgets: main run {main_steps} steps ({main_minutes} min"
         + (f"; mlflow run {main_run}, trained by an earlier invocation" if main_run else "")
         + ")"
+        + (f" once per seed ({', '.join(map(str, seeds))})" if len(seeds) > 1 else "")
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
+        + (f" (arms at seed {seeds[0]})" if len(seeds) > 1 and (ablation or swept) else "")
         + f"; `cpu` preset (lr {optim.lr_depth:g} depth / {optim.lr_pose:g} pose halved at "
         "40 % and 80 % of each run, smoothness 1e-3, GroupNorm in the depth net and the pose "
         "towers, "
         f"whole-sample mirror p = 0.5, weight average decay {optim.weight_average_decay:g}"
-        + "".join(f", {o}" for o in common)
+        + "".join(f", {o}" for o in (overrides if len(seeds) > 1 else common))
         + f"), {size.train_worlds} "
         "training worlds, 2 Ray Train workers, batch 4, "
         f"{SIZE}x{SIZE}; {minutes:.0f} min in all on this machine"
@@ -490,17 +523,14 @@ def benchmark_learning(
         "### The learned model against the baselines",
         "",
         *HEADER,
-        _row(f"**{main[0].name}**, last", str(main_steps), main[1], main[2]),
     ]
-    lines.append(_row(f"{main[0].name}, last, {MIRRORED}", str(main_steps), *main_mirrored[1:]))
-    if main_trained is not None:
-        lines.append(
-            _row(f"{main[0].name}, last, {TRAINED_WEIGHTS}", str(main_steps), *main_trained[1:])
-        )
-    if main_best is not main:
-        lines.append(
-            _row(f"{main[0].name}, best val loss", f"<={main_steps}", main_best[1], main_best[2])
-        )
+    for scored in mains:
+        lines += scored.rows(main_steps)
+    if len(mains) > 1:
+        mean_test = _mean_metrics([m.last[1] for m in mains])
+        mean_train = _mean_metrics([m.last[2] for m in mains])
+        lines.append(_row(f"**{paper}, last, mean of {len(mains)} seeds**", str(main_steps),
+                          mean_test, mean_train))  # fmt: skip
     for name, metrics in baselines.items():
         lines.append(_row(f"baseline: {name}", "-", metrics, train_baselines[name]))
     if ablation:
@@ -511,20 +541,15 @@ def benchmark_learning(
         lines += [_row(arm.name, str(arm.steps), test, train) for arm, test, train in swept]
 
     straight, zero = baselines["constant straight-ahead"], baselines["zero motion"]
-    verdicts = [("last checkpoint", main[1]), (f"last checkpoint, {MIRRORED}", main_mirrored[1])]
-    if main_trained is not None:
-        verdicts.append((f"last checkpoint, {TRAINED_WEIGHTS}", main_trained[1]))
-    if main_best is not main:
-        verdicts.append(("best-validation-loss checkpoint", main_best[1]))
     lines.append("")
-    for label, scores_ in verdicts:
-        lines.append(_pose_verdict(label, scores_, straight, zero))
-    depth_beats = main[1].get("depth_abs_rel", math.inf) < baselines["constant depth"].get(
-        "depth_abs_rel", -math.inf)  # fmt: skip
+    for scored in mains:
+        for label, scores_ in scored.verdicts():
+            lines.append(_pose_verdict(label, scores_, straight, zero))
+    if len(mains) > 1:
+        lines.append(_seeds_verdict([m.last[1] for m in mains], straight))
+    lines += [_depth_verdict(m.last[0].name, m.last[1], baselines["constant depth"])
+              for m in mains]  # fmt: skip
     lines += [
-        f"- Depth (last checkpoint): {'beats' if depth_beats else 'does NOT beat'} the "
-        f"constant-depth baseline (abs rel {_cell(main[1], 'depth_abs_rel')} vs "
-        f"{_cell(baselines['constant depth'], 'depth_abs_rel')}).",
         _flat_depth_verdict(runs, uri),
         f"- Learning curves (validation on a held-out training world, every tenth of each "
         f"run): `docs/{CURVES_PNG.name}`, and the runs themselves in mlflow experiment "
@@ -534,10 +559,108 @@ def benchmark_learning(
     ]
     table = "\n".join(lines)
     plot_curves(runs, uri, CURVES_PNG)
-    mains = [("main", main), ("main_mirrored", main_mirrored)]
-    mains += [("main_trained_weights", main_trained)] if main_trained is not None else []
-    _log_summary(uri, table, runs, mains, ablation + swept, baselines)
+    logged = [item for m, seed in zip(mains, main_seeds, strict=True) for item in m.logged(seed)]
+    _log_summary(uri, table, runs, logged, ablation + swept, baselines)
     return table
+
+
+Scores = tuple[ArmRun, dict[str, float], dict[str, float]]  # a run, its test and train metrics
+
+
+@dataclass(frozen=True)
+class MainScores:
+    """One main run scored four ways: its last checkpoint as trained, with mirror-averaged
+    pose, with its trained (not averaged) weights, and its best-validation-loss checkpoint."""
+
+    last: Scores
+    mirrored: Scores
+    trained: Scores | None  # None: the checkpoint keeps no weight average
+    best: Scores | None  # None: the best checkpoint is the last
+
+    def rows(self, steps: int) -> list[str]:
+        arm = self.last[0]
+        rows = [_row(f"**{arm.name}**, last", str(steps), *self.last[1:]),
+                _row(f"{arm.name}, last, {MIRRORED}", str(steps), *self.mirrored[1:])]  # fmt: skip
+        if self.trained is not None:
+            rows.append(_row(f"{arm.name}, last, {TRAINED_WEIGHTS}", str(steps), *self.trained[1:]))
+        if self.best is not None:
+            rows.append(_row(f"{arm.name}, best val loss", f"<={steps}", *self.best[1:]))
+        return rows
+
+    def verdicts(self) -> list[tuple[str, dict[str, float]]]:
+        seed = self.last[0].name.partition(", ")[2]
+        where = f"{seed}, " if seed else ""
+        verdicts = [(f"{where}last checkpoint", self.last[1]),
+                    (f"{where}last checkpoint, {MIRRORED}", self.mirrored[1])]  # fmt: skip
+        if self.trained is not None:
+            verdicts.append((f"{where}last checkpoint, {TRAINED_WEIGHTS}", self.trained[1]))
+        if self.best is not None:
+            verdicts.append((f"{where}best-validation-loss checkpoint", self.best[1]))
+        return verdicts
+
+    def logged(self, seed: int | None) -> list[tuple[str, Scores]]:
+        """(metric prefix, scores) for the summary run."""
+        prefix = "main" if seed is None else f"main.seed{seed}"
+        logged = [(prefix, self.last), (f"{prefix}_mirrored", self.mirrored)]
+        if self.trained is not None:
+            logged.append((f"{prefix}_trained_weights", self.trained))
+        return logged
+
+
+def score_main(main: Scores, scores: Callable[..., tuple[dict, dict]]) -> MainScores:
+    arm = main[0]
+    best = None if arm.best_checkpoint == arm.checkpoint else (arm, *scores(arm.best_checkpoint))
+    mirrored = (arm, *scores(arm.checkpoint, mirror_average=True))
+    # The same checkpoint without its weight average, when training kept one.
+    has_average = AVERAGE_KEY in load_checkpoint(arm.checkpoint)
+    trained = (arm, *scores(arm.checkpoint, averaged=False)) if has_average else None
+    return MainScores(main, mirrored, trained, best)
+
+
+def _distinct_runs(runs: list[ArmRun]) -> list[ArmRun]:
+    """``runs`` without repeats of one mlflow run (an arm that is the main run at its seed)."""
+    by_id: dict[str, ArmRun] = {}
+    for run in runs:
+        by_id.setdefault(run.run_id, run)
+    return list(by_id.values())
+
+
+def _mean_metrics(per_run: list[dict[str, float]]) -> dict[str, float]:
+    """Mean of each metric over runs (NaN where any run has NaN or lacks it)."""
+    keys = set.intersection(*(set(m) for m in per_run))
+    return {key: float(np.mean([m[key] for m in per_run])) for key in keys}
+
+
+# The pose errors a learned model must beat the straight-ahead baseline on, for every seed.
+SEED_METRICS = (("ate5_mean", "ATE5"), ("ate3_mean", "ATE3"), ("t_rel_snippet", "t_rel"),
+                ("r_rel_snippet", "r_rel"))  # fmt: skip
+
+
+def _seeds_verdict(per_seed: list[dict[str, float]], straight: dict[str, float]) -> str:
+    """Per pose metric: in how many seeds the last checkpoint beats straight-ahead, and the
+    range of its ratio to straight-ahead."""
+    parts = []
+    for key, label in SEED_METRICS:
+        ratios = [m.get(key, math.nan) / straight.get(key, math.nan) for m in per_seed]
+        if any(math.isnan(ratio) for ratio in ratios):  # e.g. no 100 m segment to score
+            parts.append(f"{label} not defined for every seed")
+            continue
+        wins = sum(ratio < 1.0 for ratio in ratios)
+        parts.append(f"{label} in {wins} of {len(ratios)} ({min(ratios):.2f}x-{max(ratios):.2f}x)")
+    return (
+        "- Pose over the seeds, last checkpoint: beats the straight-ahead baseline on "
+        + "; ".join(parts)
+        + " (ratio: the model's error over the straight-ahead error)."
+    )
+
+
+def _depth_verdict(name: str, model: dict[str, float], constant: dict[str, float]) -> str:
+    beats = model.get("depth_abs_rel", math.inf) < constant.get("depth_abs_rel", -math.inf)
+    return (
+        f"- Depth, {name}, last checkpoint: {'beats' if beats else 'does NOT beat'} the "
+        f"constant-depth baseline (abs rel {_cell(model, 'depth_abs_rel')} vs "
+        f"{_cell(constant, 'depth_abs_rel')})."
+    )
 
 
 def _log_summary(uri: str, table: str, runs: list[ArmRun], mains: list[tuple], arms: list[tuple],

@@ -120,6 +120,16 @@ def write_section(
     path.write_text(text.rstrip("\n") + "\n")
 
 
+def seed_list(text: str) -> tuple[int, ...]:
+    """``--seeds 1,2,3`` as a tuple of ints (argparse type)."""
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integer seeds such as 1,2,3, got {text!r}"
+        ) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -157,6 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     learning.add_argument(
         "--train-worlds", type=int, default=None, help="synthetic training worlds (default 12)"
+    )
+    learning.add_argument(
+        "--seeds",
+        type=seed_list,
+        default=(),
+        metavar="S1,S2,...",
+        help="train the main run once per seed (the arms take the first); default: one run",
     )
     learning.add_argument(
         "--main-run",
@@ -222,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
             overrides=tuple(args.set),
             main_run=args.main_run,
             reuse=dict(item.split("=", 1) for item in args.reuse),
+            seeds=args.seeds,
         )
     elif args.name == "gpu":
         from jobs.bench_gpu import benchmark_gpu

@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
+import argparse
+import math
 from pathlib import Path
 
 import cv2
 import pytest
 
-from jobs.bench_learning import ArmRun, _flat_depth_verdict, benchmark_learning, plot_curves
+from jobs.bench_learning import (
+    ArmRun,
+    _distinct_runs,
+    _flat_depth_verdict,
+    _mean_metrics,
+    _seeds_verdict,
+    benchmark_learning,
+    plot_curves,
+)
+from jobs.benchmark import seed_list
 from pipeline import tracking
 
 
@@ -53,3 +64,49 @@ def test_flat_depth_verdict_names_the_runs_whose_last_validation_is_flat(tmp_pat
 def test_reusing_an_arm_that_does_not_exist_fails_before_any_work() -> None:
     with pytest.raises(ValueError, match=r"no arm named \['RGB only'\]"):
         benchmark_learning(False, None, None, reuse={"RGB only": "0123"})
+
+
+def test_seeds_verdict_counts_per_metric_the_seeds_that_beat_straight_ahead() -> None:
+    straight = {"ate5_mean": 0.04, "ate3_mean": 0.02, "t_rel_snippet": 50.0, "r_rel_snippet": 20.0}
+    seeds = [
+        {"ate5_mean": 0.03, "ate3_mean": 0.01, "t_rel_snippet": 40.0, "r_rel_snippet": 22.0},
+        {"ate5_mean": 0.02, "ate3_mean": 0.03, "t_rel_snippet": 45.0, "r_rel_snippet": 24.0},
+    ]
+    verdict = _seeds_verdict(seeds, straight)
+    assert "ATE5 in 2 of 2 (0.50x-0.75x)" in verdict
+    assert "ATE3 in 1 of 2 (0.50x-1.50x)" in verdict
+    assert "t_rel in 2 of 2 (0.80x-0.90x)" in verdict
+    assert "r_rel in 0 of 2 (1.10x-1.20x)" in verdict
+    seeds[1]["t_rel_snippet"] = math.nan  # a sequence too short for a 100 m segment
+    assert "t_rel not defined for every seed" in _seeds_verdict(seeds, straight)
+
+
+def test_mean_metrics_keeps_only_metrics_every_run_has() -> None:
+    mean = _mean_metrics([{"ate5_mean": 0.02, "frames": 10.0}, {"ate5_mean": 0.04}])
+    assert mean == {"ate5_mean": pytest.approx(0.03)}
+
+
+def test_an_arm_that_is_the_main_run_is_plotted_once() -> None:
+    main = ArmRun("paper, seed 1", 100, 1.0, "ckpt", "ckpt", "run-a")
+    other = ArmRun("RGB-only", 100, 1.0, "ckpt", "ckpt", "run-b")
+    again = ArmRun("paper", 100, 1.0, "ckpt", "ckpt", "run-a")
+    assert _distinct_runs([main, other, again]) == [main, other]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"seeds": (1, 2), "overrides": ("seed=3",)}, "not both"),
+        ({"seeds": (1, 2), "main_run": "0123"}, "at most one seed"),
+        ({"seeds": (1, 1)}, "seeds repeat"),
+    ],
+)
+def test_contradictory_seed_options_fail_before_any_work(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        benchmark_learning(False, None, None, **kwargs)
+
+
+def test_seeds_option_parses_a_comma_list_and_names_a_bad_one() -> None:
+    assert seed_list("1,2,3") == (1, 2, 3)
+    with pytest.raises(argparse.ArgumentTypeError, match="'1,x'"):
+        seed_list("1,x")
