@@ -125,6 +125,21 @@ def pixels_to_sampling_grid(pixels: torch.Tensor, height: int, width: int) -> to
     return torch.stack([u, v], dim=-1).reshape(B, height, width, 2)
 
 
+# How far past the outermost pixel centres a projection still counts as inside the image.
+# The back-projection and projection of an identity warp round the edge pixels to a few 1e-5
+# px beyond the border (float32, 128 px), which an exact test would call outside.
+INSIDE_TOLERANCE_PX = 1e-3
+
+
+def projects_inside(pixels: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """(B, P) bool: True where ``pixels`` (B, 2, P) fall within the image's pixel centres,
+    0..W-1 by 0..H-1 (``align_corners=True``), up to ``INSIDE_TOLERANCE_PX``; False where NaN.
+    """
+    u, v = pixels[:, 0], pixels[:, 1]
+    low, tol = -INSIDE_TOLERANCE_PX, INSIDE_TOLERANCE_PX
+    return (u >= low) & (u <= width - 1 + tol) & (v >= low) & (v <= height - 1 + tol)
+
+
 # Where a NaN sampling position is sampled instead (``warp_image``): beyond every edge.
 OUTSIDE_GRID = 2.0
 
@@ -177,7 +192,7 @@ def warp_image(
         align_corners=ALIGN_CORNERS,
     )
     warped = torch.where(lost.permute(0, 3, 1, 2), torch.nan, warped)
-    inside = (grid.abs() <= 1.0).all(dim=-1)  # (B, H, W), False where NaN
+    inside = projects_inside(pixels, H, W).reshape(B, H, W)  # False where NaN
     in_front = z.reshape(B, H, W) > MIN_PROJECTED_DEPTH
     return warped, (inside & in_front).unsqueeze(1)
 

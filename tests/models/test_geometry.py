@@ -27,6 +27,7 @@ from models.geometry import (
     pixels_to_sampling_grid,
     pose_vec_to_transform,
     project,
+    projects_inside,
     resize_with_intrinsics,
     rotation_to_euler,
     transform_points,
@@ -69,6 +70,24 @@ def test_identity_pose_reproduces_image_exactly(batch: int) -> None:
     warped, valid = warp_image(image, depth, T, make_K(H, W, batch))
     torch.testing.assert_close(warped, image, atol=1e-5, rtol=0)
     assert valid.all()
+
+
+@pytest.mark.parametrize(("H", "W"), [(128, 128), (64, 64), (96, 320)])
+def test_identity_warp_keeps_every_pixel_valid_at_network_sizes(H: int, W: int) -> None:
+    # At 128x128 and 64x64 the round trip through inv(K) and K puts edge pixels a few 1e-5 px
+    # past the border; an exact inside test marked 140 of 16384 pixels invalid.
+    K = torch.tensor([[0.58 * W, 0.0, (W - 1) / 2], [0.0, 1.92 * H, (H - 1) / 2], [0.0, 0.0, 1.0]])
+    depth = torch.rand(1, 1, H, W, generator=torch.Generator().manual_seed(0)) * 50 + 1
+    _, valid = warp_image(torch.rand(1, 3, H, W), depth, torch.eye(4)[None], K[None])
+    assert valid.all()
+
+
+def test_a_projection_a_pixel_past_the_border_is_outside() -> None:
+    H, W = 8, 10
+    pixels = torch.tensor([[[0.0, 9.0, 9.5, -0.5, 4.0, float("nan")],
+                            [0.0, 7.0, 3.0, 3.0, 7.5, 1.0]]])  # fmt: skip
+    inside = projects_inside(pixels, H, W)
+    assert inside.tolist() == [[True, True, False, False, False, False]]
 
 
 def test_identity_check_would_catch_align_corners_mismatch() -> None:
