@@ -480,7 +480,7 @@ def benchmark_learning(
             else:
                 base = list(overrides) + ([] if seed is None else [f"seed={seed}"])
                 main = run(name, ARMS[paper], main_steps, base)
-            mains.append(score_main(main, scores))
+            mains.append(score_main(main, seed, scores))
         ablation = [run(n, o, arm_steps) for n, o in ARMS.items()] if arm_steps > 0 else []
         swept = [run(n, o, sweep_steps) for n, o in SWEEP.items()] if sweep_steps > 0 else []
         baselines = score_baselines(data["test"])
@@ -559,7 +559,7 @@ def benchmark_learning(
     ]
     table = "\n".join(lines)
     plot_curves(runs, uri, CURVES_PNG)
-    logged = [item for m, seed in zip(mains, main_seeds, strict=True) for item in m.logged(seed)]
+    logged = [item for m in mains for item in m.logged()]
     _log_summary(uri, table, runs, logged, ablation + swept, baselines)
     return table
 
@@ -572,6 +572,7 @@ class MainScores:
     """One main run scored four ways: its last checkpoint as trained, with mirror-averaged
     pose, with its trained (not averaged) weights, and its best-validation-loss checkpoint."""
 
+    seed: int | None  # None: the config's seed (no --seeds)
     last: Scores
     mirrored: Scores
     trained: Scores | None  # None: the checkpoint keeps no weight average
@@ -588,8 +589,7 @@ class MainScores:
         return rows
 
     def verdicts(self) -> list[tuple[str, dict[str, float]]]:
-        seed = self.last[0].name.partition(", ")[2]
-        where = f"{seed}, " if seed else ""
+        where = "" if self.seed is None else f"seed {self.seed}, "
         verdicts = [(f"{where}last checkpoint", self.last[1]),
                     (f"{where}last checkpoint, {MIRRORED}", self.mirrored[1])]  # fmt: skip
         if self.trained is not None:
@@ -598,23 +598,25 @@ class MainScores:
             verdicts.append((f"{where}best-validation-loss checkpoint", self.best[1]))
         return verdicts
 
-    def logged(self, seed: int | None) -> list[tuple[str, Scores]]:
+    def logged(self) -> list[tuple[str, Scores]]:
         """(metric prefix, scores) for the summary run."""
-        prefix = "main" if seed is None else f"main.seed{seed}"
+        prefix = "main" if self.seed is None else f"main.seed{self.seed}"
         logged = [(prefix, self.last), (f"{prefix}_mirrored", self.mirrored)]
         if self.trained is not None:
             logged.append((f"{prefix}_trained_weights", self.trained))
         return logged
 
 
-def score_main(main: Scores, scores: Callable[..., tuple[dict, dict]]) -> MainScores:
+def score_main(
+    main: Scores, seed: int | None, scores: Callable[..., tuple[dict, dict]]
+) -> MainScores:
     arm = main[0]
     best = None if arm.best_checkpoint == arm.checkpoint else (arm, *scores(arm.best_checkpoint))
     mirrored = (arm, *scores(arm.checkpoint, mirror_average=True))
     # The same checkpoint without its weight average, when training kept one.
     has_average = AVERAGE_KEY in load_checkpoint(arm.checkpoint)
     trained = (arm, *scores(arm.checkpoint, averaged=False)) if has_average else None
-    return MainScores(main, mirrored, trained, best)
+    return MainScores(seed, main, mirrored, trained, best)
 
 
 def _distinct_runs(runs: list[ArmRun]) -> list[ArmRun]:
@@ -626,7 +628,7 @@ def _distinct_runs(runs: list[ArmRun]) -> list[ArmRun]:
 
 
 def _mean_metrics(per_run: list[dict[str, float]]) -> dict[str, float]:
-    """Mean of each metric over runs (NaN where any run has NaN or lacks it)."""
+    """Mean over runs of each metric that every run has (NaN where any run's is NaN)."""
     keys = set.intersection(*(set(m) for m in per_run))
     return {key: float(np.mean([m[key] for m in per_run])) for key in keys}
 
