@@ -2,7 +2,7 @@
 
     python jobs/benchmark.py learning [--quick] [--steps N] [--arm-steps N] [--sweep-steps N]
                                       [--train-worlds N] [--seeds 1,2,3] [--set KEY=VALUE ...]
-                                      [--main-run ID]
+                                      [--main-run ID ...] [--reuse ARM=ID ...]
 
 Data (generated, nothing downloaded): KITTI-layout synthetic sequences, each its own world,
 whose camera paths follow real KITTI trajectories: training worlds on 120-frame pieces of the
@@ -60,7 +60,7 @@ from ingest.synthetic import SynthConfig, write_dataset
 from jobs.evaluate_model import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline import tracking
 from pipeline.checkpoint import AVERAGE_KEY, load_checkpoint
-from pipeline.config import load_config
+from pipeline.config import load_config, to_flat_dict
 from pipeline.dataset import batches_per_epoch
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
 from pipeline.inference import load_model
@@ -165,14 +165,35 @@ def epoch_steps(shards: Path, *, workers: int, batch_size: int) -> int:
     )
 
 
+def run_overrides(steps: int, shards: Path, overrides: list[str]) -> list[str]:
+    """Every ``--set`` of a benchmark run of ``steps`` with the arm's ``overrides``: its
+    checkpoint (validation) interval and learning-rate schedule, then the overrides."""
+    checkpoints = f"schedule.checkpoint_every={max(steps // CURVE_POINTS, 1)}"
+    return [checkpoints, *schedule_overrides(steps, shards, overrides), *overrides]
+
+
+def config_mismatches(params: dict[str, str], overrides: list[str]) -> list[str]:
+    """How an mlflow run's logged config differs from the ``cpu`` preset with ``overrides``.
+
+    The job's own parameters (``job.*``: shard path, workers) are not compared. A key the run
+    lacks counts as a difference: the config has grown a field since it was trained.
+    """
+    expected = tracking.flatten_params(to_flat_dict(load_config("cpu", overrides=overrides)))
+    return [
+        f"{key}: run {params.get(key, '(not logged)')}, expected {value}"
+        for key, value in sorted(expected.items())
+        if params.get(key) != value
+    ]
+
+
 def train_arm(name: str, overrides: list[str], data: dict[str, Path], steps: int,
               root: Path, uri: str) -> ArmRun:  # fmt: skip
-    """Run ``jobs/pretrain.py`` for one arm; return its final checkpoint and mlflow run."""
+    """Run ``jobs/pretrain.py`` for one arm (``overrides``: its every ``--set``, as
+    ``run_overrides`` makes them); return its final checkpoint and mlflow run."""
     command = [sys.executable, str(REPO / "jobs" / "pretrain.py"), "--workers", str(WORKERS),
                "--shards", str(data["shards"]), "--max-steps", str(steps), "--storage",
                str(root / "runs"), "--experiment", EXPERIMENT, "--data", "kitti",
                "--mlflow-uri", uri, "--run-name", f"{_slug(name)}-{steps}",
-               "--set", f"schedule.checkpoint_every={max(steps // CURVE_POINTS, 1)}",
                *[item for o in overrides for item in ("--set", o)]]  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     started = time.monotonic()
@@ -189,14 +210,17 @@ def train_arm(name: str, overrides: list[str], data: dict[str, Path], steps: int
     return ArmRun(name, steps, minutes, checkpoint, best, printed["run_id"])
 
 
-def reuse_arm(name: str, run_id: str, data: dict[str, Path], root: Path, uri: str) -> ArmRun:
+def reuse_arm(name: str, run_id: str, overrides: list[str], data: dict[str, Path], root: Path,
+              uri: str) -> ArmRun:  # fmt: skip
     """An earlier training run of arm ``name``, from its mlflow run: checkpoints, steps, time.
 
     For scoring a finished run again without training it again (its checkpoints are
-    artifacts). The data is regenerated from the same seeds, but the ingest digest covers the
-    source paths (a new temporary folder each time), so the check that the run trained on this
-    data is its epoch length: the step of its first ``epoch`` metric must be the number of
-    steps an epoch of these shards takes (which --train-worlds and --quick change).
+    artifacts). Two checks that it is the run this invocation would train: its logged config
+    must be the arm's (``overrides``, with the schedule of the run's length), and it must have
+    trained on this data. The data is regenerated from the same seeds, but the ingest digest
+    covers the source paths (a new temporary folder each time), so the data check is the epoch
+    length: the step of its first ``epoch`` metric must be the number of steps an epoch of
+    these shards takes (which --train-worlds and --quick change).
     """
     client = MlflowClient(uri)
     run = client.get_run(run_id)
@@ -217,6 +241,12 @@ def reuse_arm(name: str, run_id: str, data: dict[str, Path], root: Path, uri: st
             f"mlflow run {run_id} finished its first epoch at step {first_epoch} ({steps} "
             f"steps in all); an epoch of this benchmark's data is {expected} steps: other "
             "--train-worlds or --quick?"
+        )
+    mismatches = config_mismatches(run.data.params, run_overrides(steps, data["shards"], overrides))
+    if mismatches:
+        raise ValueError(
+            f"mlflow run {run_id} was not trained as arm {name!r} of this invocation: "
+            + "; ".join(mismatches)
         )
     folder = root / "reused" / run_id
     last = tracking.download_run_artifacts(uri, run_id, "checkpoint/last", folder)
@@ -410,7 +440,7 @@ def benchmark_learning(
     sweep_steps: int = 0,
     train_worlds: int | None = None,
     overrides: tuple[str, ...] = (),
-    main_run: str | None = None,
+    main_runs: tuple[str, ...] = (),
     reuse: dict[str, str] | None = None,
     seeds: tuple[int, ...] = (),
 ) -> str:
@@ -418,18 +448,23 @@ def benchmark_learning(
 
     ``seeds``: train the main arm once per seed (its rows, a mean row and a per-metric count
     of the seeds that beat the straight-ahead baseline); the ablation and sweep arms take the
-    first. Empty: one main run at the config's seed. ``main_run``: an mlflow run id of an
-    earlier main run on the same data, scored instead of training the main arm again (e.g.
-    after the scoring of a long run failed). ``reuse``: the same for ablation and sweep arms,
-    by arm name (``ARMS`` and ``SWEEP`` keys)."""
+    first. Empty: one main run at the config's seed. ``main_runs``: mlflow run ids of earlier
+    main runs on the same data, one per seed in the order of ``seeds`` (one without seeds),
+    scored instead of training the main arm again (e.g. after the scoring of a long run
+    failed). ``reuse``: the same for ablation and sweep arms, by arm name (``ARMS`` and
+    ``SWEEP`` keys). A reused run must have been trained with the config this invocation
+    would train it with."""
     reused_arms = dict(reuse or {})
     unknown = set(reused_arms) - set(ARMS) - set(SWEEP)
     if unknown:
         raise ValueError(f"no arm named {sorted(unknown)}; arms: {[*ARMS, *SWEEP]}")
     if seeds and any(o.split("=", 1)[0].strip() == "seed" for o in overrides):
         raise ValueError("give the seeds with --seeds or with --set seed=N, not both")
-    if main_run and len(seeds) > 1:
-        raise ValueError("--main-run scores one earlier main run; it takes at most one seed")
+    if main_runs and len(main_runs) != max(len(seeds), 1):
+        raise ValueError(
+            f"{len(main_runs)} --main-run for {len(seeds) or 'no'} --seeds: give one earlier "
+            "main run per seed, in the order of --seeds (one without --seeds)"
+        )
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds repeat: {list(seeds)}")
     main_steps = steps or (150 if quick else MAIN_STEPS)
@@ -457,28 +492,28 @@ def benchmark_learning(
                 base: list[str] | None = None) -> Scores:  # fmt: skip
             base = common if base is None else base
             if name in reused_arms:
-                arm = reuse_arm(name, reused_arms[name], data, root, uri)
+                arm = reuse_arm(name, reused_arms[name], [*base, *arm_overrides], data, root, uri)
                 return (arm, *scores(arm.checkpoint))
-            schedule = schedule_overrides(budget, data["shards"], base)
-            command = (str(budget), *schedule, *base, *arm_overrides)
+            settings = run_overrides(budget, data["shards"], [*base, *arm_overrides])
+            command = (str(budget), *settings)
             if command in trained:  # the same command trains the same weights (seeded)
                 arm, test, train = trained[command]
                 print(f"  {name}: the same run as {arm.name}", file=sys.stderr, flush=True)
                 return dataclasses.replace(arm, name=name), test, train
-            arm = train_arm(name, [*schedule, *base, *arm_overrides], data, budget, root, uri)
+            arm = train_arm(name, settings, data, budget, root, uri)
             trained[command] = (arm, *scores(arm.checkpoint))
             return trained[command]
 
         paper = "two-stream + patches (paper)"
         mains = []
-        for seed in main_seeds:
+        for index, seed in enumerate(main_seeds):
             name = paper if seed is None else f"{paper}, seed {seed}"
-            if main_run:
-                reused = reuse_arm(name, main_run, data, root, uri)
+            base = list(overrides) + ([] if seed is None else [f"seed={seed}"])
+            if main_runs:
+                reused = reuse_arm(name, main_runs[index], [*base, *ARMS[paper]], data, root, uri)
                 main_steps = reused.steps
                 main = (reused, *scores(reused.checkpoint))
             else:
-                base = list(overrides) + ([] if seed is None else [f"seed={seed}"])
                 main = run(name, ARMS[paper], main_steps, base)
             mains.append(score_main(main, seed, scores))
         ablation = [run(n, o, arm_steps) for n, o in ARMS.items()] if arm_steps > 0 else []
@@ -492,7 +527,12 @@ def benchmark_learning(
 
     lines = [
         f"Budgets: main run {main_steps} steps ({main_minutes} min"
-        + (f"; mlflow run {main_run}, trained by an earlier invocation" if main_run else "")
+        + (
+            f"; mlflow run{'s' if len(main_runs) > 1 else ''} {', '.join(main_runs)}, trained "
+            "by an earlier invocation"
+            if main_runs
+            else ""
+        )
         + ")"
         + (f" once per seed ({', '.join(map(str, seeds))})" if len(seeds) > 1 else "")
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")

@@ -177,9 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     learning.add_argument(
         "--main-run",
-        default=None,
+        action="append",
+        default=[],
         metavar="RUN_ID",
-        help="score this earlier main run (mlflow run id) instead of training it again",
+        help="score this earlier main run (mlflow run id) instead of training it again; with "
+        "--seeds, once per seed in their order",
     )
     learning.add_argument(
         "--reuse",
@@ -237,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
             args.sweep_steps,
             train_worlds=args.train_worlds,
             overrides=tuple(args.set),
-            main_run=args.main_run,
+            main_runs=tuple(args.main_run),
             reuse=dict(item.split("=", 1) for item in args.reuse),
             seeds=args.seeds,
         )

@@ -1,4 +1,4 @@
-"""The learning benchmark's curves figure, drawn from a real mlflow store."""
+"""The learning benchmark's curves figure, drawn from a real mlflow store, and its checks."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 
 import cv2
 import pytest
+from mlflow.tracking import MlflowClient
 
 from jobs.bench_learning import (
     ArmRun,
@@ -16,10 +17,12 @@ from jobs.bench_learning import (
     _mean_metrics,
     _seeds_verdict,
     benchmark_learning,
+    config_mismatches,
     plot_curves,
 )
 from jobs.benchmark import seed_list
 from pipeline import tracking
+from pipeline.config import load_config, to_flat_dict
 
 
 def test_curves_figure_is_drawn_from_a_real_store_with_a_baseline_metric(tmp_path: Path) -> None:
@@ -97,7 +100,8 @@ def test_an_arm_that_is_the_main_run_is_plotted_once() -> None:
     ("kwargs", "message"),
     [
         ({"seeds": (1, 2), "overrides": ("seed=3",)}, "not both"),
-        ({"seeds": (1, 2), "main_run": "0123"}, "at most one seed"),
+        ({"seeds": (1, 2), "main_runs": ("0123",)}, "one earlier main run per seed"),
+        ({"main_runs": ("0123", "4567")}, "one earlier main run per seed"),
         ({"seeds": (1, 1)}, "seeds repeat"),
     ],
 )
@@ -110,3 +114,29 @@ def test_seeds_option_parses_a_comma_list_and_names_a_bad_one() -> None:
     assert seed_list("1,2,3") == (1, 2, 3)
     with pytest.raises(argparse.ArgumentTypeError, match="'1,x'"):
         seed_list("1,x")
+
+
+def test_a_reused_run_is_checked_against_the_config_it_was_logged_with(tmp_path: Path) -> None:
+    # The run's params go through the tracker and the store as a training job logs them, so
+    # the comparison sees the strings mlflow gives back (floats, lists as JSON).
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    tracking.init_store(uri)
+    trained_with = [
+        "seed=2",
+        "optim.lr_step_epochs=0.123456789",
+        "augment.noise_patches.probability=0.5",
+    ]
+    tracker = tracking.Tracker(uri)
+    run_id = tracker.start("learning-benchmark", run_name="arm")
+    params = to_flat_dict(load_config("cpu", overrides=trained_with))
+    tracker.log_params({**params, "job.workers": 2, "job.shards": "/tmp/elsewhere"})
+    tracker.end()
+    logged = MlflowClient(uri).get_run(run_id).data.params
+
+    assert config_mismatches(logged, trained_with) == []
+    other = config_mismatches(logged, ["seed=2", "optim.lr_step_epochs=0.123456789"])
+    assert other == ["augment.noise_patches.probability: run 0.5, expected 1.0"]
+    del logged["optim.lr_pose"]
+    assert config_mismatches(logged, trained_with) == [
+        f"optim.lr_pose: run (not logged), expected {params['optim.lr_pose']}"
+    ]
