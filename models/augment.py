@@ -9,7 +9,11 @@
     would push the union past the top of the coverage range is not added (the mask stops there
     once it covers the bottom of the range), so every mask's coverage lies inside the range.
   - One mask per frame, shared by that frame's RGB and depth inputs (the same pixels are
-    unreliable in both modalities), independent across frames and samples.
+    unreliable in both modalities), independent across samples. Across the two frames of a
+    pose-net pair, ``mask_per`` decides: ``"frame"`` draws each frame's mask on its own (a
+    pixel is then hidden in at least one frame of the pair for ~1.7x the drawn coverage:
+    36-64 % for 20-40 %), ``"pair"`` draws one mask for both (the hidden share is the drawn
+    coverage; the noise values still differ between the frames).
   - Fill: i.i.d. uniform noise over the input's valid range: [0, 1] for RGB (before the
     networks' normalisation), each depth map's own [min, max] for the depth stream, which works
     for any depth representation.
@@ -48,7 +52,8 @@ class NoisePatchSpec(NamedTuple):
     coverage: tuple[float, float]  # share of the image covered by the union of patches
     side_px: tuple[int, int]  # patch side range at the reference resolution, in pixels
     reference_size: int  # the resolution the side range is given for (paper: 320)
-    probability: float  # chance that a frame gets patches at all
+    probability: float  # chance that a frame (or pair, see mask_per) gets patches at all
+    mask_per: str = "frame"  # "frame": independent masks in a pair; "pair": one for both
 
 
 def patch_side_range(spec: NoisePatchSpec, height: int, width: int) -> tuple[int, int]:
@@ -153,6 +158,7 @@ def apply_noise_patches(
     spec: NoisePatchSpec,
     *,
     generator: torch.Generator | None = None,
+    mask: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
     """Obfuscate one frame per sample with noise patches, the same mask on RGB and depth.
 
@@ -160,19 +166,41 @@ def apply_noise_patches(
         rgb: (B, 3, H, W) pose-net RGB input in [0, 1].
         depth: (B, 1, H, W) depth-stream input, or None for the RGB-only pose net.
         spec: augmentation parameters.
+        mask: (B, 1, H, W) bool to use instead of drawing one (a pair's shared mask).
 
     Returns:
         The augmented rgb (B, 3, H, W), depth (B, 1, H, W) or None, and the mask
         (B, 1, H, W) bool.
     """
     B, _, H, W = rgb.shape
-    mask = sample_patch_masks(B, H, W, spec, device=rgb.device, generator=generator)
+    if mask is None:
+        mask = sample_patch_masks(B, H, W, spec, device=rgb.device, generator=generator)
     rgb = fill_with_noise(rgb, mask, 0.0, 1.0, generator=generator)
     if depth is not None:
         low = depth.amin(dim=(1, 2, 3), keepdim=True)
         high = depth.amax(dim=(1, 2, 3), keepdim=True)
         depth = fill_with_noise(depth, mask, low, high, generator=generator)
     return rgb, depth, mask
+
+
+Frame = tuple[torch.Tensor, torch.Tensor | None]  # (B, 3, H, W) RGB, (B, 1, H, W) depth or None
+
+
+def apply_noise_patches_to_pair(
+    first: Frame, second: Frame, spec: NoisePatchSpec, *, generator: torch.Generator | None = None
+) -> tuple[Frame, Frame]:
+    """Noise patches on both frames of a pose-net pair, masks per ``spec.mask_per``.
+
+    Each frame's RGB and depth share its mask; the noise values are drawn per frame either
+    way. (The first frame is drawn completely before the second, so ``"frame"`` consumes the
+    random stream as two ``apply_noise_patches`` calls do.)
+    """
+    if spec.mask_per not in ("frame", "pair"):
+        raise ValueError(f"mask_per must be 'frame' or 'pair', not {spec.mask_per!r}")
+    rgb_a, depth_a, mask = apply_noise_patches(*first, spec, generator=generator)
+    shared = mask if spec.mask_per == "pair" else None
+    rgb_b, depth_b, _ = apply_noise_patches(*second, spec, generator=generator, mask=shared)
+    return (rgb_a, depth_a), (rgb_b, depth_b)
 
 
 class ColorJitterSpec(NamedTuple):

@@ -29,7 +29,7 @@ from torch import nn
 from models.augment import (
     ColorJitterSpec,
     NoisePatchSpec,
-    apply_noise_patches,
+    apply_noise_patches_to_pair,
     color_jitter,
     mirror_samples,
 )
@@ -129,33 +129,19 @@ class SfMModel(nn.Module):
         """Scale-0 depth (B, 1, H, W) of images (B, 3, H, W) in [0, 1]."""
         return 1.0 / self.inv_depth(self.depth_net(image)[0])
 
-    def pose_stream_inputs(
-        self, rgb: torch.Tensor, disp: torch.Tensor | None, generator: torch.Generator | None
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Prepare one frame's pose-net inputs: depth representation, noise patches, norm.
-
-        Args:
-            rgb: (B, 3, H, W) network image in [0, 1].
-            disp: (B, 1, H, W) scale-0 sigmoid disparity, or None for RGB-only.
-
-        Returns:
-            (B, 3, H, W) normalised RGB and (B, 1, H, W) depth input or None.
-        """
-        depth_in = None
-        if disp is not None:
-            if self.detach_depth_for_pose:
-                disp = disp.detach()
-            depth_in = depth_stream_input(
-                disp,
-                representation=self.depth_input,
-                inv_depth=self.inv_depth(disp),
-                depth_cap=self.depth_cap,
-            )
-        if self.training and self.noise_patches is not None:
-            rgb, depth_in, _ = apply_noise_patches(
-                rgb, depth_in, self.noise_patches, generator=generator
-            )
-        return normalize_image(rgb), depth_in
+    def depth_stream(self, disp: torch.Tensor | None) -> torch.Tensor | None:
+        """The depth tower's input (B, 1, H, W) from a scale-0 sigmoid disparity, or None
+        for RGB-only (``disp`` None)."""
+        if disp is None:
+            return None
+        if self.detach_depth_for_pose:
+            disp = disp.detach()
+        return depth_stream_input(
+            disp,
+            representation=self.depth_input,
+            inv_depth=self.inv_depth(disp),
+            depth_cap=self.depth_cap,
+        )
 
     def predict_pose(
         self,
@@ -192,10 +178,16 @@ class SfMModel(nn.Module):
         disp_second: torch.Tensor | None,
         generator: torch.Generator | None,
     ) -> torch.Tensor:
-        """(B, 6) pose-net output for one ordered pair (see ``predict_pose``)."""
-        rgb_a, depth_a = self.pose_stream_inputs(rgb_first, disp_first, generator)
-        rgb_b, depth_b = self.pose_stream_inputs(rgb_second, disp_second, generator)
-        return self.pose_net(rgb_a, rgb_b, depth_a, depth_b)
+        """(B, 6) pose-net output for one ordered pair (see ``predict_pose``): depth
+        representation, noise patches (training), normalisation, pose net."""
+        first = (rgb_first, self.depth_stream(disp_first))
+        second = (rgb_second, self.depth_stream(disp_second))
+        if self.training and self.noise_patches is not None:
+            first, second = apply_noise_patches_to_pair(
+                first, second, self.noise_patches, generator=generator
+            )
+        (rgb_a, depth_a), (rgb_b, depth_b) = first, second
+        return self.pose_net(normalize_image(rgb_a), normalize_image(rgb_b), depth_a, depth_b)
 
     def forward(
         self,

@@ -71,7 +71,10 @@ class NoisePatchConfig:
     coverage: tuple[float, float] = (0.2, 0.4)  # share of the image, paper section 4.2
     side_px: tuple[int, int] = (80, 100)  # square side at reference_size, paper section 4.2
     reference_size: int = 320  # resolution the side range refers to (scaled by area)
-    probability: float = 1.0  # per frame; METHOD a.6 step 5
+    probability: float = 1.0  # per frame (per pair with mask_per "pair"); METHOD a.6 step 5
+    # The two frames of a pose-net pair: independent masks ("frame") or one ("pair"); see
+    # models.augment.
+    mask_per: Literal["frame", "pair"] = "frame"
 
 
 @dataclass(**_FROZEN)
