@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 import torch
 from helpers import make_K
 
@@ -11,6 +12,7 @@ from models.augment import (
     ColorJitterSpec,
     NoisePatchSpec,
     apply_noise_patches,
+    apply_noise_patches_to_pair,
     color_jitter,
     draw_squares,
     mirror_samples,
@@ -128,3 +130,64 @@ def test_mirror_samples_flips_every_frame_and_the_intrinsics_of_the_drawn_sample
             assert torch.equal(out_K[i], K[i])
     assert not mirror_samples(tgt, ctx, K, 0.0)[3].any()
     assert mirror_samples(tgt, ctx, K, 1.0)[3].all()
+
+
+def _pair(seed: int) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    generator = torch.Generator().manual_seed(seed)
+    first = (
+        torch.rand(6, 3, 64, 64, generator=generator),
+        torch.rand(6, 1, 64, 64, generator=generator),
+    )
+    second = (
+        torch.rand(6, 3, 64, 64, generator=generator),
+        torch.rand(6, 1, 64, 64, generator=generator),
+    )
+    return first, second
+
+
+def _changed(before: torch.Tensor, after: torch.Tensor) -> torch.Tensor:
+    """(B, 1, H, W) bool: pixels where any channel differs."""
+    return (before != after).any(dim=1, keepdim=True)
+
+
+def test_pair_mask_hides_the_same_pixels_in_both_frames_with_different_noise() -> None:
+    first, second = _pair(0)
+    spec = PAPER_PATCHES._replace(mask_per="pair")
+    out_a, out_b = apply_noise_patches_to_pair(
+        first, second, spec, generator=torch.Generator().manual_seed(5)
+    )
+    hidden_a, hidden_b = _changed(first[0], out_a[0]), _changed(second[0], out_b[0])
+    assert torch.equal(hidden_a, hidden_b)
+    assert torch.equal(hidden_a, _changed(first[1], out_a[1]))  # RGB and depth alike
+    coverage = hidden_a.float().mean(dim=(1, 2, 3))
+    assert float(coverage.min()) >= 0.2 and float(coverage.max()) <= 0.4
+    noise_a, noise_b = (
+        out_a[0][hidden_a.expand_as(out_a[0])],
+        out_b[0][hidden_b.expand_as(out_b[0])],
+    )
+    assert not torch.equal(noise_a, noise_b)
+
+
+def test_frame_masks_are_drawn_independently_and_as_two_single_frame_calls() -> None:
+    first, second = _pair(1)
+    out_a, out_b = apply_noise_patches_to_pair(
+        first, second, PAPER_PATCHES, generator=torch.Generator().manual_seed(6)
+    )
+    hidden_a, hidden_b = _changed(first[0], out_a[0]), _changed(second[0], out_b[0])
+    assert not torch.equal(hidden_a, hidden_b)
+    # Hidden in at least one frame: well above one frame's coverage (the union of two
+    # independent 20-40 % masks).
+    assert float((hidden_a | hidden_b).float().mean()) > 0.4
+    # The same random stream as two apply_noise_patches calls (runs from before mask_per
+    # existed reproduce).
+    generator = torch.Generator().manual_seed(6)
+    rgb_a, depth_a, _ = apply_noise_patches(*first, PAPER_PATCHES, generator=generator)
+    rgb_b, depth_b, _ = apply_noise_patches(*second, PAPER_PATCHES, generator=generator)
+    for got, expected in zip((*out_a, *out_b), (rgb_a, depth_a, rgb_b, depth_b), strict=True):
+        assert torch.equal(got, expected)
+
+
+def test_an_unknown_mask_scope_is_refused() -> None:
+    first, second = _pair(2)
+    with pytest.raises(ValueError, match="mask_per"):
+        apply_noise_patches_to_pair(first, second, PAPER_PATCHES._replace(mask_per="sample"))
