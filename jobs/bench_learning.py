@@ -175,10 +175,22 @@ def run_overrides(steps: int, shards: Path, overrides: list[str]) -> list[str]:
 def config_mismatches(params: dict[str, str], overrides: list[str]) -> list[str]:
     """How an mlflow run's logged config differs from the ``cpu`` preset with ``overrides``.
 
-    The job's own parameters (``job.*``: shard path, workers) are not compared. A key the run
-    lacks counts as a difference: the config has grown a field since it was trained.
+    The job's own parameters (``job.*``: shard path, workers) are not compared, nor the
+    settings of a section that is disabled (``enabled`` False) in both: they act on nothing.
+    Any other key the run lacks counts as a difference: the config has grown a field since it
+    was trained.
     """
     expected = tracking.flatten_params(to_flat_dict(load_config("cpu", overrides=overrides)))
+    disabled = [
+        key.removesuffix("enabled")
+        for key, value in expected.items()
+        if key.endswith(".enabled") and value == "False" and params.get(key) == "False"
+    ]
+    expected = {
+        key: value
+        for key, value in expected.items()
+        if key.endswith(".enabled") or not key.startswith(tuple(disabled))
+    }
     return [
         f"{key}: run {params.get(key, '(not logged)')}, expected {value}"
         for key, value in sorted(expected.items())
@@ -440,7 +452,7 @@ def benchmark_learning(
     sweep_steps: int = 0,
     train_worlds: int | None = None,
     overrides: tuple[str, ...] = (),
-    main_runs: tuple[str, ...] = (),
+    main_runs: dict[int | None, str] | None = None,
     reuse: dict[str, str] | None = None,
     seeds: tuple[int, ...] = (),
 ) -> str:
@@ -449,21 +461,24 @@ def benchmark_learning(
     ``seeds``: train the main arm once per seed (its rows, a mean row and a per-metric count
     of the seeds that beat the straight-ahead baseline); the ablation and sweep arms take the
     first. Empty: one main run at the config's seed. ``main_runs``: mlflow run ids of earlier
-    main runs on the same data, one per seed in the order of ``seeds`` (one without seeds),
-    scored instead of training the main arm again (e.g. after the scoring of a long run
-    failed). ``reuse``: the same for ablation and sweep arms, by arm name (``ARMS`` and
-    ``SWEEP`` keys). A reused run must have been trained with the config this invocation
-    would train it with."""
+    main runs on the same data by seed (key None without ``seeds``), scored instead of
+    training the main arm again at those seeds (e.g. after the scoring of a long run failed,
+    or to add a seed); the other seeds are trained. ``reuse``: the same for ablation and
+    sweep arms, by arm name (``ARMS`` and ``SWEEP`` keys). A reused run must have been
+    trained with the config this invocation would train it with."""
     reused_arms = dict(reuse or {})
     unknown = set(reused_arms) - set(ARMS) - set(SWEEP)
     if unknown:
         raise ValueError(f"no arm named {sorted(unknown)}; arms: {[*ARMS, *SWEEP]}")
     if seeds and any(o.split("=", 1)[0].strip() == "seed" for o in overrides):
         raise ValueError("give the seeds with --seeds or with --set seed=N, not both")
-    if main_runs and len(main_runs) != max(len(seeds), 1):
+    main_runs = dict(main_runs or {})
+    allowed_seeds = set(seeds) if seeds else {None}
+    if set(main_runs) - allowed_seeds:
         raise ValueError(
-            f"{len(main_runs)} --main-run for {len(seeds) or 'no'} --seeds: give one earlier "
-            "main run per seed, in the order of --seeds (one without --seeds)"
+            f"--main-run for seeds {sorted(map(str, set(main_runs) - allowed_seeds))} with "
+            f"--seeds {list(seeds)}: with --seeds give SEED=RUN_ID for some of them, without "
+            "--seeds one RUN_ID"
         )
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds repeat: {list(seeds)}")
@@ -488,12 +503,17 @@ def benchmark_learning(
 
         trained: dict[tuple[str, ...], tuple[ArmRun, dict, dict]] = {}
 
-        def run(name: str, arm_overrides: list[str], budget: int,
-                base: list[str] | None = None) -> Scores:  # fmt: skip
+        def run(name: str, arm_overrides: list[str], budget: int, base: list[str] | None = None,
+                reuse_id: str | None = None) -> Scores:  # fmt: skip
             base = common if base is None else base
-            if name in reused_arms:
-                arm = reuse_arm(name, reused_arms[name], [*base, *arm_overrides], data, root, uri)
-                return (arm, *scores(arm.checkpoint))
+            reuse_id = reuse_id or reused_arms.get(name)
+            if reuse_id is not None:
+                arm = reuse_arm(name, reuse_id, [*base, *arm_overrides], data, root, uri)
+                # Registered like a trained run, so an arm with the same command (the paper
+                # arm at a reused main run's seed) is scored from it too.
+                settings = run_overrides(arm.steps, data["shards"], [*base, *arm_overrides])
+                trained[(str(arm.steps), *settings)] = (arm, *scores(arm.checkpoint))
+                return trained[(str(arm.steps), *settings)]
             settings = run_overrides(budget, data["shards"], [*base, *arm_overrides])
             command = (str(budget), *settings)
             if command in trained:  # the same command trains the same weights (seeded)
@@ -506,15 +526,15 @@ def benchmark_learning(
 
         paper = "two-stream + patches (paper)"
         mains = []
-        for index, seed in enumerate(main_seeds):
+        for seed in main_seeds:
             name = paper if seed is None else f"{paper}, seed {seed}"
             base = list(overrides) + ([] if seed is None else [f"seed={seed}"])
-            if main_runs:
-                reused = reuse_arm(name, main_runs[index], [*base, *ARMS[paper]], data, root, uri)
-                main_steps = reused.steps
-                main = (reused, *scores(reused.checkpoint))
-            else:
-                main = run(name, ARMS[paper], main_steps, base)
+            main = run(name, ARMS[paper], main_steps, base, reuse_id=main_runs.get(seed))
+            if main[0].steps != main_steps:  # the rows and the mean share one step count
+                raise ValueError(
+                    f"mlflow run {main[0].run_id} trained {main[0].steps} steps; the main "
+                    f"runs of this invocation train {main_steps} (--steps)"
+                )
             mains.append(score_main(main, seed, scores))
         ablation = [run(n, o, arm_steps) for n, o in ARMS.items()] if arm_steps > 0 else []
         swept = [run(n, o, sweep_steps) for n, o in SWEEP.items()] if sweep_steps > 0 else []
@@ -528,8 +548,11 @@ def benchmark_learning(
     lines = [
         f"Budgets: main run {main_steps} steps ({main_minutes} min"
         + (
-            f"; mlflow run{'s' if len(main_runs) > 1 else ''} {', '.join(main_runs)}, trained "
-            "by an earlier invocation"
+            "; trained by an earlier invocation: "
+            + ", ".join(
+                f"mlflow run {run_id}" + ("" if seed is None else f" (seed {seed})")
+                for seed, run_id in main_runs.items()
+            )
             if main_runs
             else ""
         )

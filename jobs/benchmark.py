@@ -130,6 +130,30 @@ def seed_list(text: str) -> tuple[int, ...]:
         ) from None
 
 
+def main_run_entry(text: str) -> tuple[int | None, str]:
+    """``--main-run RUN_ID`` or ``--main-run SEED=RUN_ID`` as (seed or None, run id)."""
+    seed, sep, run_id = text.rpartition("=")
+    if not sep:
+        return None, text
+    try:
+        return int(seed), run_id
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected RUN_ID or SEED=RUN_ID with an integer seed, got {text!r}"
+        ) from None
+
+
+def main_run_map(entries: list[tuple[int | None, str]]) -> dict[int | None, str]:
+    """The ``--main-run`` entries by seed; a seed given twice is an error."""
+    runs: dict[int | None, str] = {}
+    for seed, run_id in entries:
+        if seed in runs:
+            where = "without a seed" if seed is None else f"for seed {seed}"
+            raise ValueError(f"two --main-run {where}: {runs[seed]} and {run_id}")
+        runs[seed] = run_id
+    return runs
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -177,11 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     learning.add_argument(
         "--main-run",
+        type=main_run_entry,
         action="append",
         default=[],
         metavar="RUN_ID",
         help="score this earlier main run (mlflow run id) instead of training it again; with "
-        "--seeds, once per seed in their order",
+        "--seeds as SEED=RUN_ID (repeatable; seeds without one are trained)",
     )
     learning.add_argument(
         "--reuse",
@@ -239,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
             args.sweep_steps,
             train_worlds=args.train_worlds,
             overrides=tuple(args.set),
-            main_runs=tuple(args.main_run),
+            main_runs=main_run_map(args.main_run),
             reuse=dict(item.split("=", 1) for item in args.reuse),
             seeds=args.seeds,
         )

@@ -20,7 +20,7 @@ from jobs.bench_learning import (
     config_mismatches,
     plot_curves,
 )
-from jobs.benchmark import seed_list
+from jobs.benchmark import main_run_entry, main_run_map, seed_list
 from pipeline import tracking
 from pipeline.config import load_config, to_flat_dict
 
@@ -100,8 +100,9 @@ def test_an_arm_that_is_the_main_run_is_plotted_once() -> None:
     ("kwargs", "message"),
     [
         ({"seeds": (1, 2), "overrides": ("seed=3",)}, "not both"),
-        ({"seeds": (1, 2), "main_runs": ("0123",)}, "one earlier main run per seed"),
-        ({"main_runs": ("0123", "4567")}, "one earlier main run per seed"),
+        ({"seeds": (1, 2), "main_runs": {None: "0123"}}, "with --seeds give SEED=RUN_ID"),
+        ({"seeds": (1, 2), "main_runs": {3: "0123"}}, "seeds \\['3'\\]"),
+        ({"main_runs": {1: "0123"}}, "without --seeds one RUN_ID"),
         ({"seeds": (1, 1)}, "seeds repeat"),
     ],
 )
@@ -139,4 +140,30 @@ def test_a_reused_run_is_checked_against_the_config_it_was_logged_with(tmp_path:
     del logged["optim.lr_pose"]
     assert config_mismatches(logged, trained_with) == [
         f"optim.lr_pose: run (not logged), expected {params['optim.lr_pose']}"
+    ]
+
+
+def test_main_run_option_takes_a_run_id_or_seed_and_run_id_once_per_seed() -> None:
+    assert main_run_entry("abc123") == (None, "abc123")
+    assert main_run_entry("2=abc123") == (2, "abc123")
+    with pytest.raises(argparse.ArgumentTypeError, match="'x=abc'"):
+        main_run_entry("x=abc")
+    assert main_run_map([(1, "a"), (2, "b")]) == {1: "a", 2: "b"}
+    with pytest.raises(ValueError, match="for seed 1: a and c"):
+        main_run_map([(1, "a"), (2, "b"), (1, "c")])
+
+
+def test_settings_of_a_section_disabled_in_run_and_config_are_not_compared() -> None:
+    # A no-patch arm trained before a patch setting existed is still that arm; once the
+    # patches are on in either, their settings count again.
+    off = ["augment.noise_patches.enabled=false"]
+    params = tracking.flatten_params(to_flat_dict(load_config("cpu", overrides=off)))
+    del params["augment.noise_patches.mask_per"]
+    params["augment.noise_patches.probability"] = "0.5"
+    assert config_mismatches(params, off) == []
+    params["augment.noise_patches.enabled"] = "True"
+    assert sorted(m.split(":")[0] for m in config_mismatches(params, off)) == [
+        "augment.noise_patches.enabled",
+        "augment.noise_patches.mask_per",
+        "augment.noise_patches.probability",
     ]
