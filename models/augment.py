@@ -10,10 +10,13 @@
     once it covers the bottom of the range), so every mask's coverage lies inside the range.
   - One mask per frame, shared by that frame's RGB and depth inputs (the same pixels are
     unreliable in both modalities), independent across samples. Across the two frames of a
-    pose-net pair, ``mask_per`` decides: ``"frame"`` draws each frame's mask on its own (a
-    pixel is then hidden in at least one frame of the pair for ~1.7x the drawn coverage:
-    36-64 % for 20-40 %), ``"pair"`` draws one mask for both (the hidden share is the drawn
-    coverage; the noise values still differ between the frames).
+    pose-net pair, ``pair_patches`` decides: ``"independent"`` draws each frame's mask and
+    noise on its own (a pixel is then hidden in at least one frame of the pair for ~1.7x the
+    drawn coverage: 36-64 % for 20-40 %, and a hidden region differs between the frames as
+    much as any region can, which reads as violent motion); ``"same_pixels"`` draws one mask
+    for both frames (the hidden share is the drawn coverage) with noise drawn per frame;
+    ``"same_noise"`` puts the very same patches on both frames, like dirt on the lens: a
+    hidden region then shows no motion at all.
   - Fill: i.i.d. uniform noise over the input's valid range: [0, 1] for RGB (before the
     networks' normalisation), each depth map's own [min, max] for the depth stream, which works
     for any depth representation.
@@ -52,8 +55,8 @@ class NoisePatchSpec(NamedTuple):
     coverage: tuple[float, float]  # share of the image covered by the union of patches
     side_px: tuple[int, int]  # patch side range at the reference resolution, in pixels
     reference_size: int  # the resolution the side range is given for (paper: 320)
-    probability: float  # chance that a frame (or pair, see mask_per) gets patches at all
-    mask_per: str = "frame"  # "frame": independent masks in a pair; "pair": one for both
+    probability: float  # chance that a frame (a pair, unless independent) gets patches at all
+    pair_patches: str = "independent"  # or "same_pixels", "same_noise" (see the module doc)
 
 
 def patch_side_range(spec: NoisePatchSpec, height: int, width: int) -> tuple[int, int]:
@@ -142,12 +145,16 @@ def fill_with_noise(
     high: torch.Tensor | float,
     *,
     generator: torch.Generator | None = None,
+    unit_noise: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Replace masked pixels of ``x`` (B, C, H, W) with uniform noise in ``[low, high]``.
 
     ``mask`` is (B, 1, H, W) bool; ``low``/``high`` are floats or (B, 1, 1, 1) tensors.
+    ``unit_noise`` (x's shape, in [0, 1]): the draw to use instead of a new one.
     """
-    noise = torch.rand(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+    noise = unit_noise
+    if noise is None:
+        noise = torch.rand(x.shape, generator=generator, device=x.device, dtype=x.dtype)
     noise = low + (high - low) * noise
     return torch.where(mask, noise, x)
 
@@ -159,6 +166,7 @@ def apply_noise_patches(
     *,
     generator: torch.Generator | None = None,
     mask: torch.Tensor | None = None,
+    unit_noise: tuple[torch.Tensor, torch.Tensor | None] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
     """Obfuscate one frame per sample with noise patches, the same mask on RGB and depth.
 
@@ -167,6 +175,8 @@ def apply_noise_patches(
         depth: (B, 1, H, W) depth-stream input, or None for the RGB-only pose net.
         spec: augmentation parameters.
         mask: (B, 1, H, W) bool to use instead of drawing one (a pair's shared mask).
+        unit_noise: U[0, 1] draws shaped like ``rgb`` and ``depth`` to fill with instead of
+            new ones (a pair's shared noise; scaled to each frame's own depth range).
 
     Returns:
         The augmented rgb (B, 3, H, W), depth (B, 1, H, W) or None, and the mask
@@ -175,30 +185,45 @@ def apply_noise_patches(
     B, _, H, W = rgb.shape
     if mask is None:
         mask = sample_patch_masks(B, H, W, spec, device=rgb.device, generator=generator)
-    rgb = fill_with_noise(rgb, mask, 0.0, 1.0, generator=generator)
+    rgb_unit, depth_unit = unit_noise if unit_noise is not None else (None, None)
+    rgb = fill_with_noise(rgb, mask, 0.0, 1.0, generator=generator, unit_noise=rgb_unit)
     if depth is not None:
         low = depth.amin(dim=(1, 2, 3), keepdim=True)
         high = depth.amax(dim=(1, 2, 3), keepdim=True)
-        depth = fill_with_noise(depth, mask, low, high, generator=generator)
+        depth = fill_with_noise(depth, mask, low, high, generator=generator, unit_noise=depth_unit)
     return rgb, depth, mask
 
 
 Frame = tuple[torch.Tensor, torch.Tensor | None]  # (B, 3, H, W) RGB, (B, 1, H, W) depth or None
+PAIR_PATCHES = ("independent", "same_pixels", "same_noise")
 
 
 def apply_noise_patches_to_pair(
     first: Frame, second: Frame, spec: NoisePatchSpec, *, generator: torch.Generator | None = None
 ) -> tuple[Frame, Frame]:
-    """Noise patches on both frames of a pose-net pair, masks per ``spec.mask_per``.
+    """Noise patches on both frames of a pose-net pair, as ``spec.pair_patches`` says.
 
-    Each frame's RGB and depth share its mask; the noise values are drawn per frame either
-    way. (The first frame is drawn completely before the second, so ``"frame"`` consumes the
-    random stream as two ``apply_noise_patches`` calls do.)
+    Each frame's RGB and depth share its mask. (The first frame is drawn completely before
+    the second, so ``"independent"`` consumes the random stream as two
+    ``apply_noise_patches`` calls do.)
     """
-    if spec.mask_per not in ("frame", "pair"):
-        raise ValueError(f"mask_per must be 'frame' or 'pair', not {spec.mask_per!r}")
+    if spec.pair_patches not in PAIR_PATCHES:
+        raise ValueError(f"pair_patches must be one of {PAIR_PATCHES}, not {spec.pair_patches!r}")
+    if spec.pair_patches == "same_noise":
+        # The unit draws in the order apply_noise_patches makes them: mask, RGB, depth.
+        rgb, depth = first
+        B, _, H, W = rgb.shape
+        mask = sample_patch_masks(B, H, W, spec, device=rgb.device, generator=generator)
+        unit = tuple(
+            None if x is None else torch.rand(x.shape, generator=generator, device=x.device)
+            for x in (rgb, depth)
+        )
+        frames = [
+            apply_noise_patches(*f, spec, mask=mask, unit_noise=unit) for f in (first, second)
+        ]
+        return frames[0][:2], frames[1][:2]
     rgb_a, depth_a, mask = apply_noise_patches(*first, spec, generator=generator)
-    shared = mask if spec.mask_per == "pair" else None
+    shared = mask if spec.pair_patches == "same_pixels" else None
     rgb_b, depth_b, _ = apply_noise_patches(*second, spec, generator=generator, mask=shared)
     return (rgb_a, depth_a), (rgb_b, depth_b)
 

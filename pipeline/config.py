@@ -71,10 +71,11 @@ class NoisePatchConfig:
     coverage: tuple[float, float] = (0.2, 0.4)  # share of the image, paper section 4.2
     side_px: tuple[int, int] = (80, 100)  # square side at reference_size, paper section 4.2
     reference_size: int = 320  # resolution the side range refers to (scaled by area)
-    probability: float = 1.0  # per frame (per pair with mask_per "pair"); METHOD a.6 step 5
-    # The two frames of a pose-net pair: independent masks ("frame") or one ("pair"); see
+    probability: float = 1.0  # per frame (per pair unless independent); METHOD a.6 step 5
+    # The two frames of a pose-net pair: masks and noise drawn per frame ("independent"), one
+    # mask for both ("same_pixels"), or the same patches on both ("same_noise"); see
     # models.augment.
-    mask_per: Literal["frame", "pair"] = "frame"
+    pair_patches: Literal["independent", "same_pixels", "same_noise"] = "independent"
 
 
 @dataclass(**_FROZEN)

@@ -158,12 +158,12 @@ def test_settings_of_a_section_disabled_in_run_and_config_are_not_compared() -> 
     # patches are on in either, their settings count again.
     off = ["augment.noise_patches.enabled=false"]
     params = tracking.flatten_params(to_flat_dict(load_config("cpu", overrides=off)))
-    del params["augment.noise_patches.mask_per"]
+    del params["augment.noise_patches.pair_patches"]
     params["augment.noise_patches.probability"] = "0.5"
     assert config_mismatches(params, off) == []
     params["augment.noise_patches.enabled"] = "True"
     assert sorted(m.split(":")[0] for m in config_mismatches(params, off)) == [
         "augment.noise_patches.enabled",
-        "augment.noise_patches.mask_per",
+        "augment.noise_patches.pair_patches",
         "augment.noise_patches.probability",
     ]

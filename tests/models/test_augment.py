@@ -152,7 +152,7 @@ def _changed(before: torch.Tensor, after: torch.Tensor) -> torch.Tensor:
 
 def test_pair_mask_hides_the_same_pixels_in_both_frames_with_different_noise() -> None:
     first, second = _pair(0)
-    spec = PAPER_PATCHES._replace(mask_per="pair")
+    spec = PAPER_PATCHES._replace(pair_patches="same_pixels")
     out_a, out_b = apply_noise_patches_to_pair(
         first, second, spec, generator=torch.Generator().manual_seed(5)
     )
@@ -178,7 +178,7 @@ def test_frame_masks_are_drawn_independently_and_as_two_single_frame_calls() -> 
     # Hidden in at least one frame: well above one frame's coverage (the union of two
     # independent 20-40 % masks).
     assert float((hidden_a | hidden_b).float().mean()) > 0.4
-    # The same random stream as two apply_noise_patches calls (runs from before mask_per
+    # The same random stream as two apply_noise_patches calls (runs from before pair_patches
     # existed reproduce).
     generator = torch.Generator().manual_seed(6)
     rgb_a, depth_a, _ = apply_noise_patches(*first, PAPER_PATCHES, generator=generator)
@@ -187,7 +187,39 @@ def test_frame_masks_are_drawn_independently_and_as_two_single_frame_calls() -> 
         assert torch.equal(got, expected)
 
 
-def test_an_unknown_mask_scope_is_refused() -> None:
+def test_an_unknown_pair_patches_mode_is_refused() -> None:
     first, second = _pair(2)
-    with pytest.raises(ValueError, match="mask_per"):
-        apply_noise_patches_to_pair(first, second, PAPER_PATCHES._replace(mask_per="sample"))
+    with pytest.raises(ValueError, match="pair_patches"):
+        apply_noise_patches_to_pair(first, second, PAPER_PATCHES._replace(pair_patches="sample"))
+
+
+def test_same_noise_puts_identical_patches_on_both_frames() -> None:
+    first, second = _pair(3)
+    spec = PAPER_PATCHES._replace(pair_patches="same_noise")
+    out_a, out_b = apply_noise_patches_to_pair(
+        first, second, spec, generator=torch.Generator().manual_seed(7)
+    )
+    hidden = _changed(first[0], out_a[0])
+    assert torch.equal(hidden, _changed(second[0], out_b[0]))
+    coverage = hidden.float().mean(dim=(1, 2, 3))
+    assert float(coverage.min()) >= 0.2 and float(coverage.max()) <= 0.4
+    rgb_hidden = hidden.expand_as(out_a[0])
+    assert torch.equal(out_a[0][rgb_hidden], out_b[0][rgb_hidden])  # no motion in a patch
+    assert float(out_a[0][rgb_hidden].std()) > 0.25  # still uniform noise
+    # Depth: the same draws, each scaled to its own frame's depth range.
+    for (_, depth), (_, new) in ((first, out_a), (second, out_b)):
+        low, high = depth.amin(dim=(1, 2, 3), keepdim=True), depth.amax(dim=(1, 2, 3), keepdim=True)
+        unit = ((new - low) / (high - low))[hidden]
+        assert float(unit.min()) >= 0.0 and float(unit.max()) <= 1.0
+    unit_a = (
+        (out_a[1] - first[1].amin(dim=(1, 2, 3), keepdim=True))
+        / (first[1].amax(dim=(1, 2, 3), keepdim=True) - first[1].amin(dim=(1, 2, 3), keepdim=True))
+    )[hidden]
+    unit_b = (
+        (out_b[1] - second[1].amin(dim=(1, 2, 3), keepdim=True))
+        / (
+            second[1].amax(dim=(1, 2, 3), keepdim=True)
+            - second[1].amin(dim=(1, 2, 3), keepdim=True)
+        )
+    )[hidden]
+    torch.testing.assert_close(unit_a, unit_b)
