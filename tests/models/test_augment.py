@@ -207,19 +207,10 @@ def test_same_noise_puts_identical_patches_on_both_frames() -> None:
     assert torch.equal(out_a[0][rgb_hidden], out_b[0][rgb_hidden])  # no motion in a patch
     assert float(out_a[0][rgb_hidden].std()) > 0.25  # still uniform noise
     # Depth: the same draws, each scaled to its own frame's depth range.
+    units = []
     for (_, depth), (_, new) in ((first, out_a), (second, out_b)):
-        low, high = depth.amin(dim=(1, 2, 3), keepdim=True), depth.amax(dim=(1, 2, 3), keepdim=True)
-        unit = ((new - low) / (high - low))[hidden]
-        assert float(unit.min()) >= 0.0 and float(unit.max()) <= 1.0
-    unit_a = (
-        (out_a[1] - first[1].amin(dim=(1, 2, 3), keepdim=True))
-        / (first[1].amax(dim=(1, 2, 3), keepdim=True) - first[1].amin(dim=(1, 2, 3), keepdim=True))
-    )[hidden]
-    unit_b = (
-        (out_b[1] - second[1].amin(dim=(1, 2, 3), keepdim=True))
-        / (
-            second[1].amax(dim=(1, 2, 3), keepdim=True)
-            - second[1].amin(dim=(1, 2, 3), keepdim=True)
-        )
-    )[hidden]
-    torch.testing.assert_close(unit_a, unit_b)
+        low = depth.amin(dim=(1, 2, 3), keepdim=True)
+        high = depth.amax(dim=(1, 2, 3), keepdim=True)
+        units.append(((new - low) / (high - low))[hidden])
+    assert float(units[0].min()) >= 0.0 and float(units[0].max()) <= 1.0
+    torch.testing.assert_close(units[0], units[1])
