@@ -401,8 +401,8 @@ def _pose_verdict(label: str, model: dict[str, float], straight: dict[str, float
             "constant motion, not odometry."
             if model["yaw_corr"] == 0.0 and model["step_corr"] == 0.0
             else f"Per-frame turns follow the ground truth with correlation "
-            f"{_cell(model, 'yaw_corr', 2)}, step lengths with {_cell(model, 'step_corr', 2)} "
-            "(0: a constant motion)."
+            f"{_cell(model, 'yaw_corr', 2)} at {_cell(model, 'yaw_gain', 2)} of their size, step "
+            f"lengths with correlation {_cell(model, 'step_corr', 2)} (0: a constant motion)."
         )
     )
 
@@ -428,7 +428,8 @@ def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] 
     return (
         f"| {name} | {steps} | {_cell(test, 'ate5_mean', 4)} | {_cell(test, 'ate3_mean', 4)} | "
         f"{_cell(test, 't_rel_snippet', 1)} | {_cell(test, 'r_rel_snippet', 2)} | "
-        f"{_cell(test, 'yaw_corr', 2)} | {_cell(test, 'step_corr', 2)} | "
+        f"{_cell(test, 'yaw_corr', 2)} | {_cell(test, 'yaw_gain', 2)} | "
+        f"{_cell(test, 'step_corr', 2)} | "
         f"{_cell(test, 'depth_abs_rel')} | {_cell(test, 'depth_a1')} | {train_ate} | "
         f"{train_depth} |"
     )
@@ -439,9 +440,9 @@ TRAINED_WEIGHTS = "trained weights, not their average"  # optim.weight_average_d
 
 HEADER = [
     "| model | steps | test ATE5 (m) | test ATE3 (m) | test t_rel % (snippet) | "
-    "test r_rel deg/100m (snippet) | test yaw corr | test step corr | test depth abs rel | "
-    "test delta<1.25 | train ATE5 (m) | train depth abs rel |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    "test r_rel deg/100m (snippet) | test yaw corr | test yaw gain | test step corr | "
+    "test depth abs rel | test delta<1.25 | train ATE5 (m) | train depth abs rel |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
 ]
 
 

@@ -137,6 +137,13 @@ def _correlation(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a, b)[0, 1])
 
 
+def _gain(a: np.ndarray, b: np.ndarray) -> float:
+    """Least-squares slope of ``b`` on ``a`` (M,); 0 when either is constant."""
+    if a.std() <= CONSTANT_STD or b.std() <= CONSTANT_STD:
+        return 0.0
+    return float(np.cov(a, b)[0, 1] / a.var(ddof=1))
+
+
 def motion_correlations(gt: np.ndarray, est: np.ndarray) -> dict[str, float]:
     """Does the estimate follow the motion frame by frame, or predict one constant step?
 
@@ -145,19 +152,24 @@ def motion_correlations(gt: np.ndarray, est: np.ndarray) -> dict[str, float]:
     beside the errors: the Pearson correlation, over all consecutive frame pairs, of ground
     truth and estimate for the per-frame turn (``yaw_angle`` of ``T_{i+1}_i``) and for the
     step length (``|t|``, scale-free). 1 follows the motion exactly; 0 for a constant.
+    And the yaw gain, the least-squares slope of the estimated per-frame turn on the true one
+    (1: full turns, 0: none): a net can follow every turn in time (correlation near 1) and
+    still turn a tenth as much, which the drift metrics (r_rel) then show.
 
     Args:
         gt, est: (N, 4, 4) ``T_world_cam`` on the same frames, N >= 2.
 
     Returns:
-        ``{"yaw_corr": ..., "step_corr": ...}``.
+        ``{"yaw_corr": ..., "yaw_gain": ..., "step_corr": ...}``.
     """
     _check_pair(gt, est, None)
     if len(gt) < 2:
         raise ValueError(f"need at least 2 frames for frame-to-frame motion, got {len(gt)}")
     gt_steps, est_steps = relative_transforms(gt), relative_transforms(est)  # (N-1, 4, 4)
+    gt_yaw, est_yaw = yaw_angle(gt_steps[:, :3, :3]), yaw_angle(est_steps[:, :3, :3])
     return {
-        "yaw_corr": _correlation(yaw_angle(gt_steps[:, :3, :3]), yaw_angle(est_steps[:, :3, :3])),
+        "yaw_corr": _correlation(gt_yaw, est_yaw),
+        "yaw_gain": _gain(gt_yaw, est_yaw),
         "step_corr": _correlation(
             np.linalg.norm(gt_steps[:, :3, 3], axis=1), np.linalg.norm(est_steps[:, :3, 3], axis=1)
         ),

@@ -416,16 +416,23 @@ def test_motion_correlations_tell_a_motion_follower_from_a_constant_step(
 ) -> None:
     gt = read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:600]  # turns, speed changes
     steps = relative_transforms(gt)  # (599, 4, 4) T_{i+1}_i
-    assert motion_correlations(gt, gt) == pytest.approx({"yaw_corr": 1.0, "step_corr": 1.0})
+    follows = {"yaw_corr": 1.0, "yaw_gain": 1.0, "step_corr": 1.0}
+    assert motion_correlations(gt, gt) == pytest.approx(follows)
     # Scale-free: a monocular estimate at a third of the metric scale follows it exactly.
     small = steps.copy()
     small[:, :3, 3] /= 3.0
-    assert motion_correlations(gt, chain_relative_transforms(small)) == pytest.approx(
-        {"yaw_corr": 1.0, "step_corr": 1.0}
-    )
+    assert motion_correlations(gt, chain_relative_transforms(small)) == pytest.approx(follows)
     # One constant step (a dead pose net, the straight-ahead baseline): no correlation at all.
     constant = chain_relative_transforms(np.repeat(steps[:1], len(steps), axis=0))
-    assert motion_correlations(gt, constant) == {"yaw_corr": 0.0, "step_corr": 0.0}
+    assert motion_correlations(gt, constant) == {"yaw_corr": 0.0, "yaw_gain": 0.0, "step_corr": 0.0}
+    # A tenth of every turn, on time: perfectly correlated, gain 0.1 (the drift shows it).
+    damped = steps.copy()
+    yaws = yaw_angle(steps[:, :3, :3])
+    removed = np.stack([yaw(0.1 * a) @ yaw(-a) for a in yaws])  # keep 10 % of each turn
+    damped[:, :3, :3] = removed @ steps[:, :3, :3]
+    scores = motion_correlations(gt, chain_relative_transforms(damped))
+    assert scores["yaw_corr"] > 0.99
+    assert scores["yaw_gain"] == pytest.approx(0.1, abs=0.01)
     # Turning the wrong way (a sign error in the rotation convention) shows as -1.
     mirrored = steps.copy()
     mirrored[:, :3, :3] = np.transpose(steps[:, :3, :3], (0, 2, 1))
