@@ -349,20 +349,21 @@ def _history(client: MlflowClient, run_id: str, key: str) -> list[Any]:
 
 
 def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
-    """Validation 5-frame ATE, depth abs rel, depth variation and photometric loss over
-    training steps, one line per run."""
+    """Validation 5-frame ATE, yaw gain, depth abs rel, depth variation and photometric loss
+    over training steps, one line per run."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     client = MlflowClient(tracking_uri=uri)
-    figure = Figure(figsize=(16.0, 4.5), dpi=100)
+    figure = Figure(figsize=(20.0, 4.5), dpi=100)
     FigureCanvasAgg(figure)
-    axes = figure.subplots(1, 4)
+    axes = figure.subplots(1, 5)
     for key, ax, label in (
         ("val_ate5_mean", axes[0], "validation ATE, 5 frames (m)"),
-        ("val_abs_rel", axes[1], "validation depth abs rel"),
-        (DEPTH_VARIATION, axes[2], "validation inverse-depth variation (std/mean)"),
-        ("val_photometric", axes[3], "validation photometric loss"),
+        ("val_yaw_gain", axes[1], "validation yaw gain (1: full turns, 0: none)"),
+        ("val_abs_rel", axes[2], "validation depth abs rel"),
+        (DEPTH_VARIATION, axes[3], "validation inverse-depth variation (std/mean)"),
+        ("val_photometric", axes[4], "validation photometric loss"),
     ):
         for run in runs:
             history = _history(client, run.run_id, key)
@@ -376,9 +377,11 @@ def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
     if straight:
         axes[0].axhline(straight[-1].value, color="0.4", linestyle="--", linewidth=1,
                         label="constant straight-ahead")  # fmt: skip
-    axes[2].axhline(FLAT_DEPTH_CV, color="0.4", linestyle="--", linewidth=1,
+    axes[1].axhline(1.0, color="0.4", linestyle="--", linewidth=1, label="the true turns")
+    axes[1].legend(fontsize=7)
+    axes[3].axhline(FLAT_DEPTH_CV, color="0.4", linestyle="--", linewidth=1,
                     label="below: a flat depth map")  # fmt: skip
-    axes[2].legend(fontsize=7)
+    axes[3].legend(fontsize=7)
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=7)
     figure.tight_layout()

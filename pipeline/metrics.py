@@ -144,6 +144,13 @@ def _gain(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.cov(a, b)[0, 1] / a.var(ddof=1))
 
 
+def turn_agreement(gt_steps: np.ndarray, est_steps: np.ndarray) -> dict[str, float]:
+    """``yaw_corr`` and ``yaw_gain`` of frame-to-frame motions (M, 4, 4) (or rotations
+    (M, 3, 3)) against the true ones, as in ``motion_correlations``; M >= 2."""
+    gt_yaw, est_yaw = yaw_angle(gt_steps[:, :3, :3]), yaw_angle(est_steps[:, :3, :3])
+    return {"yaw_corr": _correlation(gt_yaw, est_yaw), "yaw_gain": _gain(gt_yaw, est_yaw)}
+
+
 def motion_correlations(gt: np.ndarray, est: np.ndarray) -> dict[str, float]:
     """Does the estimate follow the motion frame by frame, or predict one constant step?
 
@@ -166,10 +173,8 @@ def motion_correlations(gt: np.ndarray, est: np.ndarray) -> dict[str, float]:
     if len(gt) < 2:
         raise ValueError(f"need at least 2 frames for frame-to-frame motion, got {len(gt)}")
     gt_steps, est_steps = relative_transforms(gt), relative_transforms(est)  # (N-1, 4, 4)
-    gt_yaw, est_yaw = yaw_angle(gt_steps[:, :3, :3]), yaw_angle(est_steps[:, :3, :3])
     return {
-        "yaw_corr": _correlation(gt_yaw, est_yaw),
-        "yaw_gain": _gain(gt_yaw, est_yaw),
+        **turn_agreement(gt_steps, est_steps),
         "step_corr": _correlation(
             np.linalg.norm(gt_steps[:, :3, 3], axis=1), np.linalg.norm(est_steps[:, :3, 3], axis=1)
         ),

@@ -33,6 +33,7 @@ from pipeline.metrics import (
     STRAIGHT_AHEAD_STEP,
     eigen_depth_metrics,
     snippet_ate,
+    turn_agreement,
 )
 from pipeline.trajectory import chain_relative_transforms
 
@@ -263,7 +264,9 @@ def pose_metrics(
     ``val_ate<n>_mean`` / ``_std`` for the model; ``val_ate<n>_straight`` for a constant
     straight-ahead step on the same chains, and ``val_ate5_vs_straight``, their ratio: above 1
     the pose net is worse than that trivial prior (a diverged or degenerate run, e.g. one that
-    explains forward motion as pitch), which the loss alone does not show. Arguments as
+    explains forward motion as pitch), which the loss alone does not show. With two samples or
+    more, ``val_yaw_corr`` and ``val_yaw_gain`` of the per-sample turns (a pose net can beat
+    straight-ahead on snippet ATE while turning a tenth as much as the car). Arguments as
     ``chain_samples``; chains too short for a snippet length give no entry for it.
     """
     straight = np.repeat(STRAIGHT_AHEAD_STEP[None], len(T_next_cur), axis=0)
@@ -280,6 +283,10 @@ def pose_metrics(
             )
     if metrics.get("val_ate5_straight", 0.0) > 0.0:
         metrics[VS_STRAIGHT] = metrics["val_ate5_mean"] / metrics["val_ate5_straight"]
+    if len(T_next_cur) >= 2:  # does the pose net turn, and by how much (metrics.turn_agreement)
+        gt_next_cur = np.stack([np.linalg.inv(p[2]) @ p[1] for p in poses])
+        turns = turn_agreement(gt_next_cur, T_next_cur)
+        metrics |= {f"val_{name}": value for name, value in turns.items()}
     return metrics
 
 

@@ -285,6 +285,7 @@ BASE_KEYS = {"val_loss", "val_photometric", "val_samples", DEPTH_VARIATION, *LIV
 DEPTH_KEYS = {"val_abs_rel", "val_a1"}
 ATE3_KEYS = {"val_ate3_mean", "val_ate3_std", "val_ate3_straight"}
 ATE5_KEYS = {"val_ate5_mean", "val_ate5_std", "val_ate5_straight", "val_ate5_vs_straight"}
+TURN_KEYS = {"val_yaw_corr", "val_yaw_gain"}  # from two samples with poses on
 
 
 def check_finite(metrics: dict[str, float]) -> None:
@@ -370,7 +371,7 @@ def test_three_frame_chain_gives_ate3_only(model: SfMModel) -> None:
     gt = yawing_curve(4)
     batch = make_batch(2, seed=5, targets=[1, 2], gt_poses=gt)  # frames 1, 2, 3
     metrics = validate(model, [batch])
-    assert set(metrics) == BASE_KEYS | ATE3_KEYS
+    assert set(metrics) == BASE_KEYS | ATE3_KEYS | TURN_KEYS
     assert metrics["val_ate3_mean"] > 0 and metrics["val_ate3_std"] >= 0
     check_finite(metrics)
 
@@ -386,7 +387,7 @@ def test_chain_across_batches_gives_ate5_and_ate3(model: SfMModel) -> None:
         make_batch(3, seed=9, depth_shape=(24, 40)),
     ]
     metrics = validate(model, iter(batches))
-    assert set(metrics) == BASE_KEYS | DEPTH_KEYS | ATE3_KEYS | ATE5_KEYS
+    assert set(metrics) == BASE_KEYS | DEPTH_KEYS | ATE3_KEYS | ATE5_KEYS | TURN_KEYS
     assert metrics["val_samples"] == 8
     assert metrics["val_ate5_mean"] > 0 and metrics["val_ate3_mean"] > 0
     check_finite(metrics)
@@ -453,13 +454,25 @@ def test_pose_metrics_put_the_straight_ahead_baseline_beside_the_model() -> None
     gt = yawing_curve(12, seed=3)
     sessions, indices, exact, poses = samples_of("a", gt, range(1, 11))
     perfect = pose_metrics(sessions, indices, exact, poses)
-    assert set(perfect) == ATE5_KEYS | ATE3_KEYS
+    assert set(perfect) == ATE5_KEYS | ATE3_KEYS | TURN_KEYS
     assert perfect["val_ate5_mean"] < 1e-9 and perfect["val_ate5_straight"] > 1e-3
+    assert perfect["val_yaw_corr"] == pytest.approx(1.0)
+    assert perfect["val_yaw_gain"] == pytest.approx(1.0)
     assert perfect["val_ate5_vs_straight"] < 1e-6
     straight = np.repeat(STRAIGHT_AHEAD_STEP[None], len(exact), axis=0)
     prior = pose_metrics(sessions, indices, straight, poses)
     assert prior["val_ate5_vs_straight"] == pytest.approx(1.0)
     assert prior["val_ate5_straight"] == perfect["val_ate5_straight"]
+    assert prior["val_yaw_gain"] == 0.0  # a constant motion never turns
+    # Every turn at half its size, on time: correlated 1, gain one half.
+    half = exact.copy()
+    for i, motion in enumerate(exact):
+        angle = math.atan2(motion[0, 2], motion[2, 2])
+        c, s = math.cos(-angle / 2), math.sin(-angle / 2)
+        half[i, :3, :3] = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ motion[:3, :3]
+    halved = pose_metrics(sessions, indices, half, poses)
+    assert halved["val_yaw_corr"] > 0.99
+    assert halved["val_yaw_gain"] == pytest.approx(0.5, abs=0.02)
     pitching = straight.copy()
     c, s = math.cos(0.05), math.sin(0.05)  # 3 deg of pitch per frame, translation tilted
     pitching[:, :3, :3] = [[1, 0, 0], [0, c, -s], [0, s, c]]
