@@ -138,6 +138,11 @@ def sample_patch_masks(
     return masks.unsqueeze(1)
 
 
+def unit_noise_like(x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """U[0, 1] draws of ``x``'s shape, device and dtype (the fill before scaling)."""
+    return torch.rand(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+
+
 def fill_with_noise(
     x: torch.Tensor,
     mask: torch.Tensor,
@@ -152,9 +157,7 @@ def fill_with_noise(
     ``mask`` is (B, 1, H, W) bool; ``low``/``high`` are floats or (B, 1, 1, 1) tensors.
     ``unit_noise`` (x's shape, in [0, 1]): the draw to use instead of a new one.
     """
-    noise = unit_noise
-    if noise is None:
-        noise = torch.rand(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+    noise = unit_noise if unit_noise is not None else unit_noise_like(x, generator)
     noise = low + (high - low) * noise
     return torch.where(mask, noise, x)
 
@@ -214,9 +217,9 @@ def apply_noise_patches_to_pair(
         rgb, depth = first
         B, _, H, W = rgb.shape
         mask = sample_patch_masks(B, H, W, spec, device=rgb.device, generator=generator)
-        unit = tuple(
-            None if x is None else torch.rand(x.shape, generator=generator, device=x.device)
-            for x in (rgb, depth)
+        unit = (
+            unit_noise_like(rgb, generator),
+            None if depth is None else unit_noise_like(depth, generator),
         )
         frames = [
             apply_noise_patches(*f, spec, mask=mask, unit_noise=unit) for f in (first, second)

@@ -35,7 +35,7 @@ from pipeline.metrics import (
     snippet_ate,
     turn_agreement,
 )
-from pipeline.trajectory import chain_relative_transforms
+from pipeline.trajectory import chain_relative_transforms, relative_transforms
 
 NEXT_OFFSET = 1  # the context whose motion is chained and whose warp is drawn: t+1
 # Validation draws the auto-mask's tie-break noise from its own fixed stream: the numbers do
@@ -284,7 +284,7 @@ def pose_metrics(
     if metrics.get("val_ate5_straight", 0.0) > 0.0:
         metrics[VS_STRAIGHT] = metrics["val_ate5_mean"] / metrics["val_ate5_straight"]
     if len(T_next_cur) >= 2:  # does the pose net turn, and by how much (metrics.turn_agreement)
-        gt_next_cur = np.stack([np.linalg.inv(p[2]) @ p[1] for p in poses])
+        gt_next_cur = np.stack([relative_transforms(p[1:])[0] for p in poses])  # t -> t+1
         turns = turn_agreement(gt_next_cur, T_next_cur)
         metrics |= {f"val_{name}": value for name, value in turns.items()}
     return metrics
