@@ -29,6 +29,14 @@ p = 0.5). The mirrored sample is the view of a mirrored world, as valid for self
 as the original, and the pose net then sees every turn also the other way round, so it cannot
 learn a preference for one turn direction from one-sided training scenes (right-hand traffic,
 street layouts).
+
+``reverse_samples`` plays a sample backwards: the contexts at offsets -k and +k change places,
+so the camera drives backwards through the same static scene, again a valid view for
+self-supervision. Without it, every image the pose net sees as the first of a pair comes with
+exactly one motion (to its successor), so the net can read the motion off that image alone
+(where the road bends, how fast this street is driven) and never compare the two frames: our
+pose nets did exactly that (BENCHMARKS.md "learning", thirteenth session). Reversed, the same
+first image also comes with the reverse motion, and only the second frame tells which.
 """
 
 from __future__ import annotations
@@ -318,3 +326,47 @@ def mirror_samples(
     rgb_ctx = torch.where(flip[:, None, None, None, None], rgb_ctx.flip(-1), rgb_ctx)
     K = torch.where(flip[:, None, None], flip_intrinsics(K, W), K)
     return rgb_tgt, rgb_ctx, K, flip
+
+
+def reversal_permutation(context_offsets: tuple[int, ...]) -> list[int]:
+    """Context index of the opposite offset for each context: (-1, 1) -> [1, 0].
+
+    Raises:
+        ValueError: an offset whose opposite is not among the contexts (a sample cannot be
+            reversed then).
+    """
+    offsets = list(context_offsets)
+    missing = [o for o in offsets if -o not in offsets]
+    if missing:
+        raise ValueError(
+            f"time reversal needs symmetric context offsets; {missing} in {offsets} have no "
+            "opposite"
+        )
+    return [offsets.index(-o) for o in offsets]
+
+
+def reverse_samples(
+    rgb_ctx: torch.Tensor,
+    context_offsets: tuple[int, ...],
+    probability: float,
+    *,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Play each sample backwards with ``probability``: swap its contexts at -k and +k.
+
+    The target, and with it the depth the loss warps with, stays; only which context sits at
+    which offset changes, so the pose net is asked for the reverse motions.
+
+    Args:
+        rgb_ctx: (B, N, 3, H, W) context frames in ``context_offsets`` order.
+        context_offsets: (N,) offsets, each with its opposite among them.
+        probability: per sample, in [0, 1].
+
+    Returns:
+        rgb_ctx with the drawn samples' contexts reordered, and the (B,) bool draw.
+    """
+    order = reversal_permutation(context_offsets)
+    B = rgb_ctx.shape[0]
+    flip = torch.rand(B, generator=generator, device=rgb_ctx.device) < probability  # (B,)
+    reversed_ctx = rgb_ctx[:, order]
+    return torch.where(flip[:, None, None, None, None], reversed_ctx, rgb_ctx), flip

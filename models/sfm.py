@@ -32,6 +32,8 @@ from models.augment import (
     apply_noise_patches_to_pair,
     color_jitter,
     mirror_samples,
+    reversal_permutation,
+    reverse_samples,
 )
 from models.depth_net import DispMapping, DispNet, disp_to_inv_depth, normalize_image
 from models.geometry import (
@@ -73,6 +75,9 @@ class SfMModel(nn.Module):
         color_jitter: jitter of the network inputs in training, or None.
         mirror_probability: per-sample probability of mirroring the whole sample left-right
             in training (``models.augment.mirror_samples``); 0 draws nothing.
+        reversal_probability: per-sample probability of playing a sample backwards in
+            training (``models.augment.reverse_samples``; needs symmetric context offsets);
+            0 draws nothing.
     """
 
     def __init__(
@@ -95,6 +100,7 @@ class SfMModel(nn.Module):
         noise_patches: NoisePatchSpec | None = None,
         color_jitter: ColorJitterSpec | None = None,
         mirror_probability: float = 0.0,
+        reversal_probability: float = 0.0,
     ) -> None:
         super().__init__()
         if any(offset == 0 for offset in context_offsets):
@@ -118,6 +124,11 @@ class SfMModel(nn.Module):
         if not 0.0 <= mirror_probability <= 1.0:
             raise ValueError(f"mirror_probability must be in [0, 1], got {mirror_probability}")
         self.mirror_probability = mirror_probability
+        if not 0.0 <= reversal_probability <= 1.0:
+            raise ValueError(f"reversal_probability must be in [0, 1], got {reversal_probability}")
+        if reversal_probability > 0:
+            reversal_permutation(self.context_offsets)  # raises for one-sided offsets
+        self.reversal_probability = reversal_probability
 
     def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
         """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
@@ -215,6 +226,10 @@ class SfMModel(nn.Module):
             # No draw at probability 0, so runs without mirroring keep their random streams.
             rgb_tgt, rgb_ctx, K, _ = mirror_samples(
                 rgb_tgt, rgb_ctx, K, self.mirror_probability, generator=generator
+            )
+        if self.training and self.reversal_probability > 0:
+            rgb_ctx, _ = reverse_samples(
+                rgb_ctx, self.context_offsets, self.reversal_probability, generator=generator
             )
         net_tgt, net_ctx = self.network_inputs(rgb_tgt, rgb_ctx, generator)
         disps, T_ctx_tgt = self.predict_geometry(net_tgt, net_ctx, generator)

@@ -69,6 +69,7 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
         noise_patches=augmentation_spec(cfg.augment.noise_patches, NoisePatchSpec),
         color_jitter=augmentation_spec(cfg.augment.color_jitter, ColorJitterSpec),
         mirror_probability=cfg.augment.mirror_probability,
+        reversal_probability=cfg.augment.reversal_probability,
     )
 
 

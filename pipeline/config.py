@@ -95,6 +95,10 @@ class AugmentConfig:
     # Mirror whole samples left-right, loss images and intrinsics too (monodepth2: 0.5); the
     # paper does not say, so 0 (off) in the paper preset; 0.5 in the cpu preset.
     mirror_probability: float = 0.0
+    # Play whole samples backwards (contexts at -k and +k swapped), so that no image the pose
+    # net sees first of a pair comes with one motion only (models.augment.reverse_samples);
+    # 0: off, as trained before the thirteenth session.
+    reversal_probability: float = 0.0
 
 
 @dataclass(**_FROZEN)
@@ -395,6 +399,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         )
     if not 0.0 <= cfg.augment.mirror_probability <= 1.0:
         problems.append("augment.mirror_probability must be in [0, 1]")
+    if not 0.0 <= cfg.augment.reversal_probability <= 1.0:
+        problems.append("augment.reversal_probability must be in [0, 1]")
     for name in ("batch_size", "epochs"):
         if getattr(cfg.optim, name) < 1:
             problems.append(f"optim.{name} must be at least 1")

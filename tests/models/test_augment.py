@@ -17,6 +17,8 @@ from models.augment import (
     draw_squares,
     mirror_samples,
     patch_side_range,
+    reversal_permutation,
+    reverse_samples,
     sample_patch_masks,
 )
 
@@ -130,6 +132,26 @@ def test_mirror_samples_flips_every_frame_and_the_intrinsics_of_the_drawn_sample
             assert torch.equal(out_K[i], K[i])
     assert not mirror_samples(tgt, ctx, K, 0.0)[3].any()
     assert mirror_samples(tgt, ctx, K, 1.0)[3].all()
+
+
+def test_reverse_samples_swaps_opposite_contexts_of_the_drawn_samples() -> None:
+    B, H, W = 64, 4, 6
+    ctx = torch.rand(B, 4, 3, H, W)  # offsets (-2, -1, 1, 2)
+    out, flip = reverse_samples(
+        ctx, (-2, -1, 1, 2), 0.5, generator=torch.Generator().manual_seed(0)
+    )
+    assert 16 < int(flip.sum()) < 48
+    for i in range(B):
+        expected = ctx[i, [3, 2, 1, 0]] if flip[i] else ctx[i]
+        assert torch.equal(out[i], expected)
+    assert not reverse_samples(ctx, (-2, -1, 1, 2), 0.0)[1].any()
+    assert torch.equal(reverse_samples(ctx[:, 1:3], (-1, 1), 1.0)[0], ctx[:, [2, 1]])
+
+
+def test_reversal_needs_an_opposite_for_every_offset() -> None:
+    assert reversal_permutation((1, -1)) == [1, 0]
+    with pytest.raises(ValueError, match=r"\[2\] in \[-1, 1, 2\] have no opposite"):
+        reversal_permutation((-1, 1, 2))
 
 
 def _pair(seed: int) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:

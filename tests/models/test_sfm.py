@@ -192,6 +192,26 @@ def test_inference_helpers_match_the_training_forward() -> None:
     assert float(depth.min()) >= 0.1 and float(depth.max()) <= 100.0  # the minmax range
 
 
+def test_reversal_trains_on_the_sample_played_backwards_and_never_acts_in_eval() -> None:
+    """With probability 1 a training forward is exactly the plain forward of the sample with
+    its contexts swapped: the pose net is asked for the motions to t+1 and from t-1 reversed."""
+    H, W, B = 32, 48, 2
+    tgt, ctx, K = torch.rand(B, 3, H, W), torch.rand(B, 2, 3, H, W), make_K(H, W, B)
+    reversing = build_sfm_model(small_config("augment.reversal_probability=1.0"))
+    plain = build_sfm_model(small_config())
+    plain.load_state_dict(reversing.state_dict())
+    after_draw = torch.Generator().manual_seed(0)
+    torch.rand(B, generator=after_draw)  # the reversal's per-sample draw
+    with torch.no_grad():
+        out = reversing.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+        expected = plain.train()(tgt, ctx[:, [1, 0]], K, generator=after_draw)
+        torch.testing.assert_close(out.loss.total, expected.loss.total, rtol=1e-6, atol=0)
+        torch.testing.assert_close(out.T_ctx_tgt, expected.T_ctx_tgt, rtol=0, atol=1e-6)
+        in_eval = reversing.eval()(tgt, ctx, K)
+        plain_eval = plain.eval()(tgt, ctx, K)
+    torch.testing.assert_close(in_eval.loss.total, plain_eval.loss.total, rtol=1e-6, atol=0)
+
+
 def test_mirroring_trains_on_the_flipped_sample_and_never_acts_in_eval() -> None:
     """With probability 1 a training forward is exactly the plain forward of the flipped
     sample (images and cx mirrored), given the same random stream after the mirror's draw."""
