@@ -28,7 +28,10 @@ the shape of the paper's schedule, which the preset's epoch-wise steps would not
 Baselines, scored by the same code: zero motion; a constant straight-ahead step (strong under
 the per-snippet scale alignment of snippet ATE); a constant depth (median scaled). Beside the
 errors, the per-frame yaw and step-length correlations with the ground truth tell odometry
-from a constant motion (a pose net with dead towers scored 0.89x straight-ahead that way).
+from a constant motion (a pose net with dead towers scored 0.89x straight-ahead that way), and
+the static share (``pipeline.metrics.static_pair_shares``: the step length the net predicts for
+a frame paired with itself, over the one it predicts for the true pair) tells a net that
+measures the motion (near 0) from one that reads it off the first image (near 1).
 
 The tables and a learning-curve figure are logged to a ``summary`` run of the experiment
 ``learning-benchmark`` (tracking store: ``$MLFLOW_TRACKING_URI``, else the project's default),
@@ -297,6 +300,7 @@ def score_model(
             batch_size=16,
             depth_crop="none",
             mirror_average=mirror_average,
+            static_pairs=True,
         )
         for ref in sequence_refs("kitti-odometry", str(root), names or [])
     ]
@@ -432,7 +436,7 @@ def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] 
         f"| {name} | {steps} | {_cell(test, 'ate5_mean', 4)} | {_cell(test, 'ate3_mean', 4)} | "
         f"{_cell(test, 't_rel_snippet', 1)} | {_cell(test, 'r_rel_snippet', 2)} | "
         f"{_cell(test, 'yaw_corr', 2)} | {_cell(test, 'yaw_gain', 2)} | "
-        f"{_cell(test, 'step_corr', 2)} | "
+        f"{_cell(test, 'step_corr', 2)} | {_cell(test, 'static_t_share', 2)} | "
         f"{_cell(test, 'depth_abs_rel')} | {_cell(test, 'depth_a1')} | {train_ate} | "
         f"{train_depth} |"
     )
@@ -444,8 +448,9 @@ TRAINED_WEIGHTS = "trained weights, not their average"  # optim.weight_average_d
 HEADER = [
     "| model | steps | test ATE5 (m) | test ATE3 (m) | test t_rel % (snippet) | "
     "test r_rel deg/100m (snippet) | test yaw corr | test yaw gain | test step corr | "
-    "test depth abs rel | test delta<1.25 | train ATE5 (m) | train depth abs rel |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    "test static share | test depth abs rel | test delta<1.25 | train ATE5 (m) | "
+    "train depth abs rel |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
 ]
 
 

@@ -29,6 +29,7 @@ from pipeline.metrics import (
     evaluate_odometry,
     format_metric,
     motion_correlations,
+    static_pair_shares,
 )
 from pipeline.trajectory import chain_relative_transforms
 from pipeline.validation import resize_depth
@@ -60,6 +61,7 @@ class SequenceEvaluation:
     depth: dict[str, float] = field(default_factory=dict)  # mean Eigen metrics, if GT depth
     depth_images: int = 0
     depth_samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+    static_shares: dict[str, float] = field(default_factory=dict)  # metrics.static_pair_shares
 
     def metrics(self) -> dict[str, float]:
         """Flat metric dict (the JSON/mlflow view)."""
@@ -79,6 +81,7 @@ class SequenceEvaluation:
             "frames": float(len(self.gt)),
         }
         values |= motion_correlations(self.gt, self.est)
+        values |= self.static_shares
         values |= {f"depth_{name}": value for name, value in self.depth.items()}
         return values
 
@@ -94,8 +97,10 @@ def evaluate_sequence(
     depth_samples: int = 3,
     on_progress: Callable[[int], None] | None = None,
     mirror_average: bool = False,
+    static_pairs: bool = False,
 ) -> SequenceEvaluation:
-    """Predict and score one sequence (see the module docstring)."""
+    """Predict and score one sequence (see the module docstring); ``static_pairs`` adds
+    ``static_t_share`` / ``static_yaw_share`` (``metrics.static_pair_shares``)."""
     size = (cfg.data.width, cfg.data.height)
     poses: list[np.ndarray] = []
     stamps: list[float | None] = []
@@ -133,6 +138,7 @@ def evaluate_sequence(
         on_depth=on_depth,
         on_progress=on_progress,
         mirror_average=mirror_average,
+        static_pairs=static_pairs,
     )
     result = score_trajectory(
         name, np.stack(poses), prediction.T_next_prev, stamps, frames_per_s=prediction.frames_per_s
@@ -141,6 +147,8 @@ def evaluate_sequence(
         result.depth = mean_depth_metrics(rows)
         result.depth_images = len(rows)
     result.depth_samples = samples
+    if prediction.T_static is not None:
+        result.static_shares = static_pair_shares(prediction.T_static, prediction.T_next_prev)
     return result
 
 

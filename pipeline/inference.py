@@ -78,6 +78,9 @@ class SequencePrediction:
     T_next_prev: np.ndarray  # (N-1, 4, 4) float64 T_{t+1}_t for every consecutive pair
     num_frames: int
     seconds: float  # wall time of the network passes (decoding included)
+    # (N-1, 4, 4) the motion predicted for each pair's first frame paired with itself (the
+    # truth: identity), when asked for (``static_pairs``); see metrics.static_pair_shares
+    T_static: np.ndarray | None = None
 
     @property
     def frames_per_s(self) -> float:
@@ -104,6 +107,7 @@ def predict_sequence(
     on_depth: Callable[[int, np.ndarray], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
     mirror_average: bool = False,
+    static_pairs: bool = False,
 ) -> SequencePrediction:
     """Pairwise motion of consecutive frames (and optionally every frame's depth).
 
@@ -114,6 +118,8 @@ def predict_sequence(
         on_depth: called with (frame index, (H, W) depth in network units) for every frame.
         on_progress: called with the number of frames done after every chunk.
         mirror_average: average each motion with the mirrored pair's (``SfMModel.predict_pose``).
+        static_pairs: also predict the motion of each pair's first frame paired with itself
+            (``SequencePrediction.T_static``; a second pose pass).
 
     Raises:
         ValueError: fewer than 2 frames.
@@ -121,6 +127,7 @@ def predict_sequence(
     model.eval()
     needs_disp = model.pose_net.two_stream or on_depth is not None
     motions: list[torch.Tensor] = []
+    statics: list[torch.Tensor] = []
     last_image: torch.Tensor | None = None  # (1, 3, H, W) of the previous chunk
     last_disp: torch.Tensor | None = None
     done = 0
@@ -151,6 +158,13 @@ def predict_sequence(
                     mirror_average=mirror_average,
                 )
             )
+            if static_pairs:
+                disp_static = disp_firsts if two_stream else None
+                statics.append(
+                    model.predict_pose(
+                        firsts, firsts, disp_static, disp_static, mirror_average=mirror_average
+                    )
+                )
         last_image = images[-1:]
         last_disp = None if disp is None else disp[-1:]
         done += len(images)
@@ -159,5 +173,8 @@ def predict_sequence(
     if done < 2:
         raise ValueError(f"a trajectory needs at least 2 frames, got {done}")
     return SequencePrediction(
-        torch.cat(motions).double().numpy(), done, time.perf_counter() - start
+        torch.cat(motions).double().numpy(),
+        done,
+        time.perf_counter() - start,
+        torch.cat(statics).double().numpy() if static_pairs else None,
     )

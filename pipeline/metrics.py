@@ -151,6 +151,45 @@ def turn_agreement(gt_steps: np.ndarray, est_steps: np.ndarray) -> dict[str, flo
     return {"yaw_corr": _correlation(gt_yaw, est_yaw), "yaw_gain": _gain(gt_yaw, est_yaw)}
 
 
+def static_pair_shares(static_steps: np.ndarray, moving_steps: np.ndarray) -> dict[str, float]:
+    """How much of its motion a pose net predicts when there is no motion at all.
+
+    ``static_steps`` are the net's answers for pairs of a frame with itself ``(I_t, I_t)``,
+    ``moving_steps`` for the true pairs ``(I_t, I_t+1)`` of the same frames. A net that
+    measures the motion between its two inputs answers a static pair with about the identity
+    (shares near 0); one that reads the motion off the first image alone (where the road
+    bends, how fast such a street is driven) answers both alike (shares near 1), and can still
+    beat the straight-ahead baseline on snippet ATE, most of all on worlds it trained on.
+
+    Args:
+        static_steps, moving_steps: (M, 4, 4) predicted motions, M >= 1.
+
+    Returns:
+        ``static_t_share``: mean step length of the static pairs over that of the moving
+        ones; ``static_yaw_share``: the same for the absolute per-frame turn. NaN where the
+        moving pairs' mean is 0.
+    """
+    if static_steps.shape != moving_steps.shape or static_steps.ndim != 3 or not len(static_steps):
+        raise ValueError(
+            f"static and moving motions must be equal (M, 4, 4), M >= 1; got "
+            f"{static_steps.shape} and {moving_steps.shape}"
+        )
+
+    def share(static: np.ndarray, moving: np.ndarray) -> float:
+        denominator = float(np.abs(moving).mean())
+        return float(np.abs(static).mean()) / denominator if denominator > 0 else math.nan
+
+    return {
+        "static_t_share": share(
+            np.linalg.norm(static_steps[:, :3, 3], axis=1),
+            np.linalg.norm(moving_steps[:, :3, 3], axis=1),
+        ),
+        "static_yaw_share": share(
+            yaw_angle(static_steps[:, :3, :3]), yaw_angle(moving_steps[:, :3, :3])
+        ),
+    }
+
+
 def motion_correlations(gt: np.ndarray, est: np.ndarray) -> dict[str, float]:
     """Does the estimate follow the motion frame by frame, or predict one constant step?
 

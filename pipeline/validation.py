@@ -33,6 +33,7 @@ from pipeline.metrics import (
     STRAIGHT_AHEAD_STEP,
     eigen_depth_metrics,
     snippet_ate,
+    static_pair_shares,
     turn_agreement,
 )
 from pipeline.trajectory import chain_relative_transforms, relative_transforms
@@ -193,7 +194,10 @@ def validate(
         predicted depth's spatial variation, ``inverse_depth_variation``: below
         ``FLAT_DEPTH_CV`` the depth net has collapsed to a flat map),
         ``val_depth_net_live_channels`` and ``val_pose_net_live_channels`` (``LiveChannels``:
-        below ``DEAD_LAYER_SHARE`` a layer of that network has died); with GT depth in the
+        below ``DEAD_LAYER_SHARE`` a layer of that network has died),
+        ``val_static_t_share`` and ``val_static_yaw_share`` (``metrics.static_pair_shares``:
+        near 1 the pose net answers a frame paired with itself as it answers the true pair,
+        that is, it does not look at the motion); with GT depth in the
         shards also ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m,
         no Garg crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
         ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
@@ -207,6 +211,7 @@ def validate(
     totals = {"loss": 0.0, "photometric": 0.0, "inv_depth_cv": 0.0}
     count = 0
     sessions, indices, motions, poses, depth_gt, depth_pred = [], [], [], [], [], []
+    moving, targets = [], []  # every sample's T_next_cur; its (I_t, scale-0 disparity)
     live = LiveChannels({network: getattr(model, network) for network in LIVE_CHANNELS})
     try:
         with live:  # hooks on for the whole pass, removed even if it fails
@@ -224,6 +229,8 @@ def validate(
                 count += size
                 predicted_depth = out.depth[:, 0].cpu().numpy()
                 motion = out.T_ctx_tgt[:, next_context].double().cpu().numpy()
+                moving.append(motion)
+                targets.append((batch["rgb_tgt"].to(device), out.disps[0].detach()))
                 for i in range(size):
                     if batch["depth_gt"][i] is not None:
                         gt = batch["depth_gt"][i]
@@ -234,6 +241,8 @@ def validate(
                         indices.append(tuple(batch["frame_indices"][i]))
                         motions.append(motion[i])
                         poses.append(batch["poses"][i])
+        # After the live-channel hooks: the static pairs are not the pose net's inputs.
+        static = [static_pair_motion(model, rgb, disp) for rgb, disp in targets]
     finally:
         model.train(was_training)
     if count == 0:
@@ -241,6 +250,8 @@ def validate(
     metrics = {f"val_{name}": value / count for name, value in totals.items()}
     metrics["val_samples"] = float(count)
     metrics |= {LIVE_CHANNELS[net]: share for net, share in live.least_live_share().items()}
+    shares = static_pair_shares(np.concatenate(static), np.concatenate(moving))
+    metrics |= {f"val_{name}": value for name, value in shares.items()}
     if depth_gt:
         depth = eigen_depth_metrics(depth_gt, depth_pred, garg_crop=False).metrics
         metrics |= {"val_abs_rel": depth["abs_rel"], "val_a1": depth["a1"]}
@@ -288,6 +299,22 @@ def pose_metrics(
         turns = turn_agreement(gt_next_cur, T_next_cur)
         metrics |= {f"val_{name}": value for name, value in turns.items()}
     return metrics
+
+
+@torch.no_grad()
+def static_pair_motion(
+    model: SfMModel, rgb: torch.Tensor, disp: torch.Tensor | None = None
+) -> np.ndarray:
+    """(B, 4, 4) the pose net's motion for each frame paired with itself (no motion).
+
+    Args:
+        rgb: (B, 3, H, W) frames in [0, 1]; disp: (B, 1, H, W) their scale-0 sigmoid
+            disparities (two-stream; computed here when None).
+    """
+    if model.pose_net.two_stream and disp is None:
+        disp = model.depth_net(rgb)[0]
+    disp = disp if model.pose_net.two_stream else None
+    return model.predict_pose(rgb, rgb, disp, disp).double().cpu().numpy()
 
 
 def _next_context(model: SfMModel) -> int:

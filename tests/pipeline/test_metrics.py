@@ -30,6 +30,7 @@ from pipeline.metrics import (
     snippet_ate,
     snippet_ate_from_positions,
     snippet_positions,
+    static_pair_shares,
     trajectory_distances,
     umeyama_alignment,
     yaw_angle,
@@ -409,6 +410,25 @@ def test_zero_motion_scores_the_gt_path_length_not_a_fitted_offset(kitti_odometr
 def test_yaw_angle_is_the_turn_about_the_camera_y_axis() -> None:
     assert yaw_angle(yaw(0.3)) == pytest.approx(0.3)
     assert yaw_angle(np.stack([yaw(-0.2), yaw(1.0)])) == pytest.approx([-0.2, 1.0])
+
+
+def test_static_pair_shares_tell_a_motion_reader_from_an_image_reader(
+    kitti_odometry: Path,
+) -> None:
+    moving = relative_transforms(read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:300])
+    identity = np.tile(np.eye(4), (len(moving), 1, 1))
+    # A net that measures motion answers a frame paired with itself with the identity ...
+    assert static_pair_shares(identity, moving) == {"static_t_share": 0.0, "static_yaw_share": 0.0}
+    # ... one that reads the motion off the first image answers it as the true pair.
+    assert static_pair_shares(moving, moving) == pytest.approx(
+        {"static_t_share": 1.0, "static_yaw_share": 1.0}
+    )
+    half = moving.copy()
+    half[:, :3, 3] *= 0.5
+    assert static_pair_shares(half, moving)["static_t_share"] == pytest.approx(0.5)
+    assert math.isnan(static_pair_shares(identity, identity)["static_t_share"])
+    with pytest.raises(ValueError, match="equal"):
+        static_pair_shares(identity[:-1], moving)
 
 
 def test_motion_correlations_tell_a_motion_follower_from_a_constant_step(

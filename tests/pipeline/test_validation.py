@@ -21,6 +21,7 @@ from helpers import make_K, smooth_texture, to_tensor
 from models.sfm import SfMModel
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
+from pipeline.inference import predict_sequence
 from pipeline.metrics import STRAIGHT_AHEAD_STEP
 from pipeline.trajectory import read_trajectory
 from pipeline.validation import (
@@ -35,6 +36,7 @@ from pipeline.validation import (
     pooled_snippet_ate,
     pose_metrics,
     sample_panel,
+    static_pair_motion,
     validate,
 )
 
@@ -281,7 +283,11 @@ def make_batch(
     }
 
 
-BASE_KEYS = {"val_loss", "val_photometric", "val_samples", DEPTH_VARIATION, *LIVE_CHANNELS.values()}
+STATIC_KEYS = {"val_static_t_share", "val_static_yaw_share"}
+BASE_KEYS = {
+    "val_loss", "val_photometric", "val_samples", DEPTH_VARIATION, *LIVE_CHANNELS.values(),
+    *STATIC_KEYS,
+}  # fmt: skip
 DEPTH_KEYS = {"val_abs_rel", "val_a1"}
 ATE3_KEYS = {"val_ate3_mean", "val_ate3_std", "val_ate3_straight"}
 ATE5_KEYS = {"val_ate5_mean", "val_ate5_std", "val_ate5_straight", "val_ate5_vs_straight"}
@@ -302,6 +308,37 @@ def test_without_ground_truth_only_the_objective(model: SfMModel) -> None:
     assert metrics["val_loss"] > 0 and metrics["val_photometric"] > 0
     check_finite(metrics)
     assert model.training
+
+
+@pytest.mark.parametrize("two_stream", [True, False])
+def test_static_pairs_are_each_frame_paired_with_itself(two_stream: bool) -> None:
+    sfm = tiny_model(f"pose_net.two_stream={str(two_stream).lower()}").eval()
+    batch = make_batch(3, seed=1)
+    rgb, other = batch["rgb_tgt"], batch["rgb_ctx"][:, 1]
+    with torch.no_grad():
+        disp = sfm.depth_net(rgb)[0] if two_stream else None
+        expected = sfm.predict_pose(rgb, rgb, disp, disp).double().numpy()
+        moving = sfm.predict_pose(rgb, other, disp, sfm.depth_net(other)[0] if two_stream else None)
+    np.testing.assert_allclose(static_pair_motion(sfm, rgb), expected, atol=1e-6)
+    # The static pair is a different input from the moving one: its answer differs too.
+    assert not np.allclose(expected, moving.double().numpy(), atol=1e-6)
+    metrics = validate(sfm, [batch])
+    assert metrics["val_static_t_share"] > 0 and metrics["val_static_yaw_share"] > 0
+
+
+def test_sequence_prediction_gives_the_static_pair_of_every_first_frame() -> None:
+    sfm = tiny_model().eval()
+    frames = [
+        np.random.default_rng(i).random((HEIGHT, WIDTH, 3), dtype=np.float32) for i in range(5)
+    ]
+    plain = predict_sequence(sfm, frames, batch_size=2)
+    assert plain.T_static is None
+    both = predict_sequence(sfm, frames, batch_size=2, static_pairs=True)  # chunks 2, 2, 1
+    np.testing.assert_array_equal(both.T_next_prev, plain.T_next_prev)
+    assert both.T_static is not None and both.T_static.shape == (4, 4, 4)
+    for i in range(4):
+        expected = static_pair_motion(sfm, torch.from_numpy(frames[i]).permute(2, 0, 1)[None])
+        np.testing.assert_allclose(both.T_static[i], expected[0], atol=1e-6)
 
 
 def test_inverse_depth_variation_is_scale_free_and_zero_for_a_flat_map() -> None:
