@@ -63,7 +63,7 @@ from ingest.synthetic import SynthConfig, write_dataset
 from jobs.evaluate_model import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline import tracking
 from pipeline.checkpoint import AVERAGE_KEY, load_checkpoint
-from pipeline.config import load_config, to_flat_dict
+from pipeline.config import TrainConfig, load_config, to_flat_dict
 from pipeline.dataset import batches_per_epoch
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
 from pipeline.inference import load_model
@@ -180,10 +180,17 @@ def config_mismatches(params: dict[str, str], overrides: list[str]) -> list[str]
 
     The job's own parameters (``job.*``: shard path, workers) are not compared, nor the
     settings of a section that is disabled (``enabled`` False) in both: they act on nothing.
-    Any other key the run lacks counts as a difference: the config has grown a field since it
-    was trained.
+    A key the run lacks (the config has grown a field since it was trained) matches only
+    where this invocation leaves it at the schema's default (``TrainConfig()``): a field is
+    added with the default that trains as before it existed (``augment.reversal_probability``
+    0 draws nothing); set to anything else, the run was not trained that way.
     """
     expected = tracking.flatten_params(to_flat_dict(load_config("cpu", overrides=overrides)))
+    defaults = tracking.flatten_params(to_flat_dict(TrainConfig()))
+    params = {
+        **{key: value for key, value in expected.items() if defaults.get(key) == value},
+        **params,
+    }
     disabled = [
         key.removesuffix("enabled")
         for key, value in expected.items()

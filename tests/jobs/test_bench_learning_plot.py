@@ -164,6 +164,16 @@ def test_settings_of_a_section_disabled_in_run_and_config_are_not_compared() -> 
     params["augment.noise_patches.enabled"] = "True"
     assert sorted(m.split(":")[0] for m in config_mismatches(params, off)) == [
         "augment.noise_patches.enabled",
-        "augment.noise_patches.pair_patches",
         "augment.noise_patches.probability",
+    ]  # pair_patches, not logged, is at its default: see the next test
+
+
+def test_a_field_added_after_a_run_matches_only_at_its_default() -> None:
+    # A run trained before augment.reversal_probability existed trained without reversal,
+    # which is what the field's default does; asked for reversal, it is not that run.
+    params = tracking.flatten_params(to_flat_dict(load_config("cpu")))
+    del params["augment.reversal_probability"]
+    assert config_mismatches(params, []) == []
+    assert config_mismatches(params, ["augment.reversal_probability=0.25"]) == [
+        "augment.reversal_probability: run (not logged), expected 0.25"
     ]
