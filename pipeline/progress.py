@@ -32,7 +32,9 @@ from pipeline.validation import (
     DEAD_LAYER_SHARE,
     DEPTH_VARIATION,
     FLAT_DEPTH_CV,
+    IMAGE_READER_SHARE,
     LIVE_CHANNELS,
+    STATIC_T_SHARE,
     VS_STRAIGHT,
 )
 
@@ -162,6 +164,8 @@ def validation_summary(metrics: dict[str, float]) -> list[str]:
     for network, key in LIVE_CHANNELS.items():
         if metrics.get(key, DEAD_LAYER_SHARE) < DEAD_LAYER_SHARE:
             parts.append(f"{network} layer DEAD ({metrics[key]:.0%} of its channels fire)")
+    if metrics.get(STATIC_T_SHARE, 0.0) > IMAGE_READER_SHARE:
+        parts.append(f"pose from single images (static share {metrics[STATIC_T_SHARE]:.2f})")
     return parts
 
 

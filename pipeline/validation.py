@@ -262,6 +262,11 @@ def validate(
 
 # The validation 5-frame ATE over the straight-ahead baseline's on the same chains.
 VS_STRAIGHT = "val_ate5_vs_straight"
+# Above this static share (metrics.static_pair_shares) the pose net answers a frame paired
+# with itself with most of the step it predicts for the true pair: it reads the motion off the
+# first image (every pose net of the learning benchmark so far: 0.99-1.00), not off the pair.
+STATIC_T_SHARE = "val_static_t_share"
+IMAGE_READER_SHARE = 0.9
 
 
 def pose_metrics(

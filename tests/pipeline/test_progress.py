@@ -13,7 +13,9 @@ from pipeline.validation import (
     DEAD_LAYER_SHARE,
     DEPTH_VARIATION,
     FLAT_DEPTH_CV,
+    IMAGE_READER_SHARE,
     LIVE_CHANNELS,
+    STATIC_T_SHARE,
     VS_STRAIGHT,
 )
 
@@ -193,6 +195,18 @@ def test_progress_line_flags_a_network_with_a_dead_layer() -> None:
     board.post_validation({"val_loss": 0.06, **dead})
     line = progress_line(board.snapshot(), batch_size=4)
     assert line.endswith("val loss 0.0600  depth_net layer DEAD (2% of its channels fire)")
+
+
+def test_progress_line_flags_a_pose_net_that_reads_single_images() -> None:
+    board = ProgressBoard()
+    board.join(rank=0, pid=1, start_step=0, total_steps=10)
+    board.post(rank=0, step=5, loss=0.5)
+    board.post_validation({"val_loss": 0.06, STATIC_T_SHARE: 0.2})  # it measures motion
+    assert progress_line(board.snapshot(), batch_size=4).endswith("val loss 0.0600")
+    assert IMAGE_READER_SHARE < 0.99
+    board.post_validation({"val_loss": 0.06, STATIC_T_SHARE: 0.99})
+    line = progress_line(board.snapshot(), batch_size=4)
+    assert line.endswith("val loss 0.0600  pose from single images (static share 0.99)")
 
 
 def test_the_first_collapse_report_is_kept() -> None:
