@@ -92,6 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="average each motion with the mirrored frame pair's (a second pose-net pass)",
     )
     model.add_argument(
+        "--static-pairs",
+        action="store_true",
+        help="also pair each frame with itself and report the static share: the motion the "
+        "pose net predicts then over the motion it predicts for the true pair (near 1: it reads "
+        "the motion off single images; a second pose-net pass)",
+    )
+    model.add_argument(
         "--trained-weights",
         action="store_true",
         help="evaluate the trained weights of a checkpoint that also has their moving average "

@@ -135,6 +135,7 @@ def evaluate_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
                         depth_crop=args.depth_crop,
                         on_progress=_progress(ref.name),
                         mirror_average=args.mirror_average,
+                        static_pairs=args.static_pairs,
                     )
                 )
             except ValueError as error:
@@ -166,6 +167,7 @@ def _log(uri, args, checkpoint, results, files, table, source: str, root: str) -
                 "sequences": [r.name for r in results],
                 "depth_crop": args.depth_crop,
                 "mirror_average": args.mirror_average,
+                "static_pairs": args.static_pairs,
                 "trained_weights": args.trained_weights,
             }
         )

@@ -211,6 +211,11 @@ def format_table(results: Sequence[SequenceEvaluation]) -> str:
             ("depth abs rel", lambda m: format_metric(m.get("depth_abs_rel", math.nan))),
             ("depth delta < 1.25", lambda m: format_metric(m.get("depth_a1", math.nan))),
         ]
+    if any(r.static_shares for r in results):
+        rows += [
+            ("static share, step", lambda m: format_metric(m["static_t_share"], 2)),
+            ("static share, turn", lambda m: format_metric(m["static_yaw_share"], 2)),
+        ]
     metrics = [r.metrics() for r in results]
     lines = [header]
     for label, cell in rows:
