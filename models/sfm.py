@@ -181,6 +181,26 @@ class SfMModel(nn.Module):
             pose_vec = 0.5 * (pose_vec + mirror_pose_vec(mirrored))
         return pose_vec_to_transform(pose_vec)
 
+    def predict_static_pose(
+        self,
+        rgb: torch.Tensor,
+        disp: torch.Tensor | None = None,
+        *,
+        mirror_average: bool = False,
+    ) -> torch.Tensor:
+        """(B, 4, 4) the motion predicted for each frame (B, 3, H, W) paired with itself.
+
+        The truth is the identity: a pose net that measures the motion between its inputs
+        answers about that, one that reads the motion off the first image answers as for a
+        true pair (``pipeline.metrics.static_pair_shares``). ``disp``: the frames' scale-0
+        sigmoid disparities (two-stream; computed here when None).
+        """
+        if not self.pose_net.two_stream:
+            disp = None
+        elif disp is None:
+            disp = self.depth_net(rgb)[0]
+        return self.predict_pose(rgb, rgb, disp, disp, mirror_average=mirror_average)
+
     def _pose_vec(
         self,
         rgb_first: torch.Tensor,

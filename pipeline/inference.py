@@ -159,11 +159,8 @@ def predict_sequence(
                 )
             )
             if static_pairs:
-                disp_static = disp_firsts if two_stream else None
                 statics.append(
-                    model.predict_pose(
-                        firsts, firsts, disp_static, disp_static, mirror_average=mirror_average
-                    )
+                    model.predict_static_pose(firsts, disp_firsts, mirror_average=mirror_average)
                 )
         last_image = images[-1:]
         last_disp = None if disp is None else disp[-1:]

@@ -242,7 +242,8 @@ def validate(
                         motions.append(motion[i])
                         poses.append(batch["poses"][i])
         # After the live-channel hooks: the static pairs are not the pose net's inputs.
-        static = [static_pair_motion(model, rgb, disp) for rgb, disp in targets]
+        with torch.no_grad():
+            static = [model.predict_static_pose(rgb, disp).double().cpu() for rgb, disp in targets]
     finally:
         model.train(was_training)
     if count == 0:
@@ -250,7 +251,7 @@ def validate(
     metrics = {f"val_{name}": value / count for name, value in totals.items()}
     metrics["val_samples"] = float(count)
     metrics |= {LIVE_CHANNELS[net]: share for net, share in live.least_live_share().items()}
-    shares = static_pair_shares(np.concatenate(static), np.concatenate(moving))
+    shares = static_pair_shares(torch.cat(static).numpy(), np.concatenate(moving))
     metrics |= {f"val_{name}": value for name, value in shares.items()}
     if depth_gt:
         depth = eigen_depth_metrics(depth_gt, depth_pred, garg_crop=False).metrics
@@ -304,22 +305,6 @@ def pose_metrics(
         turns = turn_agreement(gt_next_cur, T_next_cur)
         metrics |= {f"val_{name}": value for name, value in turns.items()}
     return metrics
-
-
-@torch.no_grad()
-def static_pair_motion(
-    model: SfMModel, rgb: torch.Tensor, disp: torch.Tensor | None = None
-) -> np.ndarray:
-    """(B, 4, 4) the pose net's motion for each frame paired with itself (no motion).
-
-    Args:
-        rgb: (B, 3, H, W) frames in [0, 1]; disp: (B, 1, H, W) their scale-0 sigmoid
-            disparities (two-stream; computed here when None).
-    """
-    if model.pose_net.two_stream and disp is None:
-        disp = model.depth_net(rgb)[0]
-    disp = disp if model.pose_net.two_stream else None
-    return model.predict_pose(rgb, rgb, disp, disp).double().cpu().numpy()
 
 
 def _next_context(model: SfMModel) -> int:

@@ -36,7 +36,6 @@ from pipeline.validation import (
     pooled_snippet_ate,
     pose_metrics,
     sample_panel,
-    static_pair_motion,
     validate,
 )
 
@@ -319,7 +318,9 @@ def test_static_pairs_are_each_frame_paired_with_itself(two_stream: bool) -> Non
         disp = sfm.depth_net(rgb)[0] if two_stream else None
         expected = sfm.predict_pose(rgb, rgb, disp, disp).double().numpy()
         moving = sfm.predict_pose(rgb, other, disp, sfm.depth_net(other)[0] if two_stream else None)
-    np.testing.assert_allclose(static_pair_motion(sfm, rgb), expected, atol=1e-6)
+    with torch.no_grad():
+        static = sfm.predict_static_pose(rgb).double().numpy()
+    np.testing.assert_allclose(static, expected, atol=1e-6)
     # The static pair is a different input from the moving one: its answer differs too.
     assert not np.allclose(expected, moving.double().numpy(), atol=1e-6)
     metrics = validate(sfm, [batch])
@@ -337,8 +338,9 @@ def test_sequence_prediction_gives_the_static_pair_of_every_first_frame() -> Non
     np.testing.assert_array_equal(both.T_next_prev, plain.T_next_prev)
     assert both.T_static is not None and both.T_static.shape == (4, 4, 4)
     for i in range(4):
-        expected = static_pair_motion(sfm, torch.from_numpy(frames[i]).permute(2, 0, 1)[None])
-        np.testing.assert_allclose(both.T_static[i], expected[0], atol=1e-6)
+        with torch.no_grad():
+            expected = sfm.predict_static_pose(torch.from_numpy(frames[i]).permute(2, 0, 1)[None])
+        np.testing.assert_allclose(both.T_static[i], expected[0].double().numpy(), atol=1e-6)
 
 
 def test_inverse_depth_variation_is_scale_free_and_zero_for_a_flat_map() -> None:
