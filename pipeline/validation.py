@@ -17,6 +17,7 @@ auto-mask of one sample as an (H, 4W, 3) uint8 image for mlflow.
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -197,7 +198,8 @@ def validate(
         below ``DEAD_LAYER_SHARE`` a layer of that network has died),
         ``val_static_t_share`` and ``val_static_yaw_share`` (``metrics.static_pair_shares``:
         near 1 the pose net answers a frame paired with itself as it answers the true pair,
-        that is, it does not look at the motion); with GT depth in the
+        that is, it does not look at the motion), ``val_stride2_step_ratio`` (``STRIDE2_RATIO``;
+        with GT poses ``val_stride2_step_ratio_true`` beside it); with GT depth in the
         shards also ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m,
         no Garg crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
         ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
@@ -212,6 +214,8 @@ def validate(
     count = 0
     sessions, indices, motions, poses, depth_gt, depth_pred = [], [], [], [], [], []
     moving, targets = [], []  # every sample's T_next_cur; its (I_t, scale-0 disparity)
+    stride = _stride_contexts(model)  # (index of t-1, index of t+1) in the contexts, or None
+    one_steps, skip_pairs, true_steps = [], [], []  # |t| of t-1 -> t; (I_t-1, I_t+1); truth
     live = LiveChannels({network: getattr(model, network) for network in LIVE_CHANNELS})
     try:
         with live:  # hooks on for the whole pass, removed even if it fails
@@ -231,6 +235,12 @@ def validate(
                 motion = out.T_ctx_tgt[:, next_context].double().cpu().numpy()
                 moving.append(motion)
                 targets.append((batch["rgb_tgt"].to(device), out.disps[0].detach()))
+                if stride is not None:
+                    prev, nxt = stride
+                    one_steps.append(out.T_ctx_tgt[:, prev, :3, 3].norm(dim=-1).double().cpu())
+                    skip_pairs.append(
+                        (batch["rgb_ctx"][:, prev].to(device), batch["rgb_ctx"][:, nxt].to(device))
+                    )
                 for i in range(size):
                     if batch["depth_gt"][i] is not None:
                         gt = batch["depth_gt"][i]
@@ -241,9 +251,11 @@ def validate(
                         indices.append(tuple(batch["frame_indices"][i]))
                         motions.append(motion[i])
                         poses.append(batch["poses"][i])
-        # After the live-channel hooks: the static pairs are not the pose net's inputs.
+                        true_steps.append(stride_steps(batch["poses"][i]))
+        # After the live-channel hooks: these pairs are not the pose net's training inputs.
         with torch.no_grad():
             static = [model.predict_static_pose(rgb, disp).double().cpu() for rgb, disp in targets]
+            two_steps = [_skip_pair_steps(model, first, second) for first, second in skip_pairs]
     finally:
         model.train(was_training)
     if count == 0:
@@ -253,6 +265,12 @@ def validate(
     metrics |= {LIVE_CHANNELS[net]: share for net, share in live.least_live_share().items()}
     shares = static_pair_shares(torch.cat(static).numpy(), np.concatenate(moving))
     metrics |= {f"val_{name}": value for name, value in shares.items()}
+    if one_steps:
+        one, two = float(torch.cat(one_steps).sum()), float(torch.cat(two_steps).sum())
+        metrics[STRIDE2_RATIO] = _ratio(two, one)
+    if true_steps:
+        one, two = np.sum(true_steps, axis=0)
+        metrics[f"{STRIDE2_RATIO}_true"] = _ratio(float(two), float(one))
     if depth_gt:
         depth = eigen_depth_metrics(depth_gt, depth_pred, garg_crop=False).metrics
         metrics |= {"val_abs_rel": depth["abs_rel"], "val_a1": depth["a1"]}
@@ -268,6 +286,10 @@ VS_STRAIGHT = "val_ate5_vs_straight"
 # first image (every pose net of the learning benchmark so far: 0.99-1.00), not off the pair.
 STATIC_T_SHARE = "val_static_t_share"
 IMAGE_READER_SHARE = 0.9
+# The step the pose net predicts for (I_t-1, I_t+1) over the one for (I_t-1, I_t), over the
+# validation samples: near the truth (~2, ``_true`` beside it with GT poses) for a net that
+# measures the motion, 1 for one that reads the step off the first image.
+STRIDE2_RATIO = "val_stride2_step_ratio"
 
 
 def pose_metrics(
@@ -305,6 +327,37 @@ def pose_metrics(
         turns = turn_agreement(gt_next_cur, T_next_cur)
         metrics |= {f"val_{name}": value for name, value in turns.items()}
     return metrics
+
+
+def stride_steps(poses: np.ndarray) -> tuple[float, float]:
+    """The true step lengths t-1 -> t and t-1 -> t+1 of one sample's (3, 4, 4) ``T_world_cam``."""
+    centres = poses[:, :3, 3]
+    return (
+        float(np.linalg.norm(centres[1] - centres[0])),
+        float(np.linalg.norm(centres[2] - centres[0])),
+    )
+
+
+def _ratio(numerator: float, denominator: float) -> float:
+    return numerator / denominator if denominator > 0 else math.nan
+
+
+def _skip_pair_steps(model: SfMModel, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+    """(B,) predicted step length from frames (B, 3, H, W) two apart, t-1 -> t+1."""
+    if model.pose_net.two_stream:
+        disp_first, disp_second = model.depth_net(first)[0], model.depth_net(second)[0]
+    else:
+        disp_first = disp_second = None
+    T = model.predict_pose(first, second, disp_first, disp_second)
+    return T[:, :3, 3].norm(dim=-1).double().cpu()
+
+
+def _stride_contexts(model: SfMModel) -> tuple[int, int] | None:
+    """Indices of the t-1 and t+1 contexts, None when the model has not both."""
+    offsets = tuple(model.context_offsets)
+    if -1 not in offsets or 1 not in offsets:
+        return None
+    return offsets.index(-1), offsets.index(1)
 
 
 def _next_context(model: SfMModel) -> int:

@@ -282,7 +282,7 @@ def make_batch(
     }
 
 
-STATIC_KEYS = {"val_static_t_share", "val_static_yaw_share"}
+STATIC_KEYS = {"val_static_t_share", "val_static_yaw_share", "val_stride2_step_ratio"}
 BASE_KEYS = {
     "val_loss", "val_photometric", "val_samples", DEPTH_VARIATION, *LIVE_CHANNELS.values(),
     *STATIC_KEYS,
@@ -291,6 +291,7 @@ DEPTH_KEYS = {"val_abs_rel", "val_a1"}
 ATE3_KEYS = {"val_ate3_mean", "val_ate3_std", "val_ate3_straight"}
 ATE5_KEYS = {"val_ate5_mean", "val_ate5_std", "val_ate5_straight", "val_ate5_vs_straight"}
 TURN_KEYS = {"val_yaw_corr", "val_yaw_gain"}  # from two samples with poses on
+STRIDE_TRUTH = "val_stride2_step_ratio_true"  # with any sample with poses
 
 
 def check_finite(metrics: dict[str, float]) -> None:
@@ -410,8 +411,18 @@ def test_three_frame_chain_gives_ate3_only(model: SfMModel) -> None:
     gt = yawing_curve(4)
     batch = make_batch(2, seed=5, targets=[1, 2], gt_poses=gt)  # frames 1, 2, 3
     metrics = validate(model, [batch])
-    assert set(metrics) == BASE_KEYS | ATE3_KEYS | TURN_KEYS
+    assert set(metrics) == BASE_KEYS | ATE3_KEYS | TURN_KEYS | {STRIDE_TRUTH}
     assert metrics["val_ate3_mean"] > 0 and metrics["val_ate3_std"] >= 0
+    assert metrics["val_stride2_step_ratio"] > 0
+
+
+def test_the_stride_ratio_truth_is_two_steps_over_one(model: SfMModel) -> None:
+    straight = np.tile(np.eye(4), (4, 1, 1))
+    straight[:, 2, 3] = [0.0, 1.0, 2.0, 3.5]  # steps 1, 1, 1.5
+    batch = make_batch(2, seed=5, targets=[1, 2], gt_poses=straight)  # (0, 1, 2), (1, 2, 3)
+    metrics = validate(model, [batch])
+    assert metrics[STRIDE_TRUTH] == pytest.approx((2.0 + 2.5) / (1.0 + 1.0))
+    assert math.isfinite(metrics["val_stride2_step_ratio"])
     check_finite(metrics)
 
 
@@ -426,7 +437,9 @@ def test_chain_across_batches_gives_ate5_and_ate3(model: SfMModel) -> None:
         make_batch(3, seed=9, depth_shape=(24, 40)),
     ]
     metrics = validate(model, iter(batches))
-    assert set(metrics) == BASE_KEYS | DEPTH_KEYS | ATE3_KEYS | ATE5_KEYS | TURN_KEYS
+    assert set(metrics) == BASE_KEYS | DEPTH_KEYS | ATE3_KEYS | ATE5_KEYS | TURN_KEYS | {
+        STRIDE_TRUTH
+    }
     assert metrics["val_samples"] == 8
     assert metrics["val_ate5_mean"] > 0 and metrics["val_ate3_mean"] > 0
     check_finite(metrics)
