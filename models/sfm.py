@@ -193,13 +193,19 @@ class SfMModel(nn.Module):
         The truth is the identity: a pose net that measures the motion between its inputs
         answers about that, one that reads the motion off the first image answers as for a
         true pair (``pipeline.metrics.static_pair_shares``). ``disp``: the frames' scale-0
-        sigmoid disparities (two-stream; computed here when None).
+        sigmoid disparities (two-stream; computed here when None, ``pose_disparity``).
         """
-        if not self.pose_net.two_stream:
-            disp = None
-        elif disp is None:
-            disp = self.depth_net(rgb)[0]
+        disp = self.pose_disparity(rgb, disp)
         return self.predict_pose(rgb, rgb, disp, disp, mirror_average=mirror_average)
+
+    def pose_disparity(
+        self, rgb: torch.Tensor, disp: torch.Tensor | None = None
+    ) -> torch.Tensor | None:
+        """The scale-0 sigmoid disparity (B, 1, H, W) ``predict_pose`` takes for frames
+        (B, 3, H, W): ``disp`` when given, else the depth net's; None for an RGB-only net."""
+        if not self.pose_net.two_stream:
+            return None
+        return disp if disp is not None else self.depth_net(rgb)[0]
 
     def _pose_vec(
         self,

@@ -175,19 +175,22 @@ def static_pair_shares(static_steps: np.ndarray, moving_steps: np.ndarray) -> di
             f"{static_steps.shape} and {moving_steps.shape}"
         )
 
-    def share(static: np.ndarray, moving: np.ndarray) -> float:
-        denominator = float(np.abs(moving).mean())
-        return float(np.abs(static).mean()) / denominator if denominator > 0 else math.nan
-
     return {
-        "static_t_share": share(
+        "static_t_share": mean_ratio(
             np.linalg.norm(static_steps[:, :3, 3], axis=1),
             np.linalg.norm(moving_steps[:, :3, 3], axis=1),
         ),
-        "static_yaw_share": share(
-            yaw_angle(static_steps[:, :3, :3]), yaw_angle(moving_steps[:, :3, :3])
+        "static_yaw_share": mean_ratio(
+            np.abs(yaw_angle(static_steps[:, :3, :3])), np.abs(yaw_angle(moving_steps[:, :3, :3]))
         ),
     }
+
+
+def mean_ratio(numerators: np.ndarray, denominators: np.ndarray) -> float:
+    """mean(numerators) / mean(denominators), non-negative values (M,); NaN when the
+    denominators' mean is 0."""
+    denominator = float(np.mean(denominators))
+    return float(np.mean(numerators)) / denominator if denominator > 0 else math.nan
 
 
 def motion_correlations(gt: np.ndarray, est: np.ndarray) -> dict[str, float]:

@@ -17,7 +17,6 @@ auto-mask of one sample as an (H, 4W, 3) uint8 image for mlflow.
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from pipeline.metrics import (
     SNIPPET_LENGTHS,
     STRAIGHT_AHEAD_STEP,
     eigen_depth_metrics,
+    mean_ratio,
     snippet_ate,
     static_pair_shares,
     turn_agreement,
@@ -266,11 +266,11 @@ def validate(
     shares = static_pair_shares(torch.cat(static).numpy(), np.concatenate(moving))
     metrics |= {f"val_{name}": value for name, value in shares.items()}
     if one_steps:
-        one, two = float(torch.cat(one_steps).sum()), float(torch.cat(two_steps).sum())
-        metrics[STRIDE2_RATIO] = _ratio(two, one)
+        two, one = torch.cat(two_steps).numpy(), torch.cat(one_steps).numpy()
+        metrics[STRIDE2_RATIO] = mean_ratio(two, one)
     if true_steps:
-        one, two = np.sum(true_steps, axis=0)
-        metrics[f"{STRIDE2_RATIO}_true"] = _ratio(float(two), float(one))
+        one, two = np.array(true_steps).T  # (2, M)
+        metrics[f"{STRIDE2_RATIO}_true"] = mean_ratio(two, one)
     if depth_gt:
         depth = eigen_depth_metrics(depth_gt, depth_pred, garg_crop=False).metrics
         metrics |= {"val_abs_rel": depth["abs_rel"], "val_a1": depth["a1"]}
@@ -338,17 +338,9 @@ def stride_steps(poses: np.ndarray) -> tuple[float, float]:
     )
 
 
-def _ratio(numerator: float, denominator: float) -> float:
-    return numerator / denominator if denominator > 0 else math.nan
-
-
 def _skip_pair_steps(model: SfMModel, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
     """(B,) predicted step length from frames (B, 3, H, W) two apart, t-1 -> t+1."""
-    if model.pose_net.two_stream:
-        disp_first, disp_second = model.depth_net(first)[0], model.depth_net(second)[0]
-    else:
-        disp_first = disp_second = None
-    T = model.predict_pose(first, second, disp_first, disp_second)
+    T = model.predict_pose(first, second, model.pose_disparity(first), model.pose_disparity(second))
     return T[:, :3, 3].norm(dim=-1).double().cpu()
 
 
