@@ -37,6 +37,12 @@ exactly one motion (to its successor), so the net can read the motion off that i
 (where the road bends, how fast this street is driven) and never compare the two frames: our
 pose nets did exactly that (BENCHMARKS.md "learning", thirteenth session). Reversed, the same
 first image also comes with the reverse motion, and only the second frame tells which.
+
+``retarget_to_first_frame`` keeps the time order and changes the stride instead: the sample's
+earliest frame becomes the target, so its contexts lie one and two frames ahead, and the first
+image of a pose pair then comes with a step of one frame in one pair and of two in the other.
+Only the second frame tells which, as in the supervised probe that learned to measure the motion
+once half its pairs were two frames apart (BENCHMARKS.md "learning", thirteenth session).
 """
 
 from __future__ import annotations
@@ -370,3 +376,60 @@ def reverse_samples(
     flip = torch.rand(B, generator=generator, device=rgb_ctx.device) < probability  # (B,)
     reversed_ctx = rgb_ctx[:, order]
     return torch.where(flip[:, None, None, None, None], reversed_ctx, rgb_ctx), flip
+
+
+def retargeted_offsets(context_offsets: tuple[int, ...]) -> tuple[int, list[int]]:
+    """Index of the earliest context and the offsets after re-targeting onto it:
+    (-1, 1) -> (0, [1, 2]); the earliest context's slot takes the old target.
+
+    Raises:
+        ValueError: no context lies before the target (nothing to re-target onto).
+    """
+    offsets = list(context_offsets)
+    earliest = min(offsets)
+    if earliest >= 0:
+        raise ValueError(f"re-targeting needs a context before the target; offsets {offsets}")
+    first = offsets.index(earliest)
+    return first, [-earliest if i == first else o - earliest for i, o in enumerate(offsets)]
+
+
+def retarget_to_first_frame(
+    rgb_tgt: torch.Tensor,
+    rgb_ctx: torch.Tensor,
+    context_offsets: tuple[int, ...],
+    probability: float,
+    *,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Make each sample's earliest frame its target with ``probability``.
+
+    ``(t-1, t, t+1)`` becomes target ``t-1`` with contexts ``t`` (offset +1) and ``t+1``
+    (offset +2): the earliest context takes the old target's place in the context order, every
+    other context keeps its place with its offset shifted. The loss then warps the contexts
+    into the earliest frame with that frame's depth; nothing else about the sample changes.
+
+    Args:
+        rgb_tgt: (B, 3, H, W) target frames.
+        rgb_ctx: (B, N, 3, H, W) context frames in ``context_offsets`` order.
+        context_offsets: (N,) offsets of the contexts from the target, at least one negative.
+        probability: per sample, in [0, 1].
+
+    Returns:
+        rgb_tgt, rgb_ctx, the (B, N) int64 per-sample context offsets, and the (B,) bool draw.
+
+    Raises:
+        ValueError: no context lies before the target (nothing to re-target onto).
+    """
+    first, moved_offsets = retargeted_offsets(context_offsets)
+    B, device = rgb_tgt.shape[0], rgb_tgt.device
+    draw = torch.rand(B, generator=generator, device=device) < probability  # (B,)
+    moved_ctx = rgb_ctx.clone()
+    moved_ctx[:, first] = rgb_tgt
+    original = torch.tensor(context_offsets, dtype=torch.int64, device=device)
+    moved = torch.tensor(moved_offsets, dtype=torch.int64, device=device)
+    return (
+        torch.where(draw[:, None, None, None], rgb_ctx[:, first], rgb_tgt),
+        torch.where(draw[:, None, None, None, None], moved_ctx, rgb_ctx),
+        torch.where(draw[:, None], moved, original),  # (B, N)
+        draw,
+    )

@@ -292,6 +292,14 @@ def edge_aware_smoothness(inv_depth: torch.Tensor, image: torch.Tensor) -> torch
     return (grad_d_x * torch.exp(-grad_i_x)).mean() + (grad_d_y * torch.exp(-grad_i_y)).mean()
 
 
+def average_where(errors: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
+    """(B, N, H, W) per-source errors with the (B,) bool ``samples`` replaced by their mean
+    over the N sources in every source's place, so that the minimum over sources (and the
+    auto-mask's competition of warped against identity errors) sees only the average there."""
+    mean = errors.mean(dim=1, keepdim=True).expand_as(errors)
+    return torch.where(samples[:, None, None, None], mean, errors)
+
+
 class LossTerms(NamedTuple):
     """The objective and its parts, each a scalar tensor (for logging)."""
 
@@ -311,6 +319,7 @@ def multiscale_loss(
     smoothness_weight: float,
     automask: bool = True,
     min_over_sources: bool = True,
+    average_sources: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
 ) -> LossTerms:
     """Combine photometric and smoothness terms over all scales at full resolution.
@@ -325,6 +334,8 @@ def multiscale_loss(
         smoothness_weight: lambda in eq. 5.
         automask: compete against the identity errors of the unwarped sources (eq. 2).
         min_over_sources: per-pixel minimum over sources (paper eq. 3) or their average.
+        average_sources: (B,) bool, samples that average their sources even under
+            ``min_over_sources`` (``models.augment.retarget_to_first_frame``), or None.
         generator: RNG of the auto-mask tie-break.
 
     Returns:
@@ -341,6 +352,8 @@ def multiscale_loss(
     )  # (B, N, H, W)
     if identity_errors is not None and not min_over_sources:
         identity_errors = identity_errors.mean(dim=1, keepdim=True)
+    if identity_errors is not None and min_over_sources and average_sources is not None:
+        identity_errors = average_where(identity_errors, average_sources)
     photometric_terms, smoothness_terms = [], []
     automask_fraction = target.new_ones(())
     for scale, (warped_s, inv_depth_s) in enumerate(zip(warped, inv_depths, strict=True)):
@@ -350,6 +363,8 @@ def multiscale_loss(
         if not min_over_sources:
             # monodepth2's avg_reprojection ablation: average the sources, then auto-mask.
             errors = errors.mean(dim=1, keepdim=True)
+        elif average_sources is not None:
+            errors = average_where(errors, average_sources)
         reprojection = min_reprojection(errors, identity_errors, generator=generator)
         photometric_terms.append(reprojection.loss_map.mean())
         if scale == 0:

@@ -5,8 +5,10 @@ Data flow (METHOD.md a.1):
    net is two-stream (3 depth passes per sample).
 2. Pose net on temporally ordered pairs. For a context after the target,
    ``P(I_t, I_c)`` is ``T_c_t`` = ``T_ctx_tgt`` directly; for one before it, ``P(I_c, I_t)``
-   is ``T_t_c`` and is inverted. Noise patches and colour jitter touch the pose net's (and
-   jitter the depth net's) inputs only; the loss compares clean images.
+   is ``T_t_c`` and is inverted (decided per sample: a re-targeted training sample,
+   ``models.augment.retarget_to_first_frame``, has both contexts ahead). Noise patches
+   and colour jitter touch the pose net's (and jitter the depth net's) inputs only; the loss
+   compares clean images.
 3. Every scale's disparity is upsampled to the input resolution, turned into depth, and used
    to warp the clean context images into the target view with the full-resolution K.
 4. ``models.losses.multiscale_loss``.
@@ -32,6 +34,8 @@ from models.augment import (
     apply_noise_patches_to_pair,
     color_jitter,
     mirror_samples,
+    retarget_to_first_frame,
+    retargeted_offsets,
     reversal_permutation,
     reverse_samples,
 )
@@ -78,6 +82,9 @@ class SfMModel(nn.Module):
         reversal_probability: per-sample probability of playing a sample backwards in
             training (``models.augment.reverse_samples``; needs symmetric context offsets);
             0 draws nothing.
+        retarget_probability: per-sample probability of making a sample's earliest frame
+            its target in training (``models.augment.retarget_to_first_frame``: contexts one
+            and two frames ahead, the loss averaged over them); 0 draws nothing.
     """
 
     def __init__(
@@ -101,6 +108,7 @@ class SfMModel(nn.Module):
         color_jitter: ColorJitterSpec | None = None,
         mirror_probability: float = 0.0,
         reversal_probability: float = 0.0,
+        retarget_probability: float = 0.0,
     ) -> None:
         super().__init__()
         if any(offset == 0 for offset in context_offsets):
@@ -129,6 +137,11 @@ class SfMModel(nn.Module):
         if reversal_probability > 0:
             reversal_permutation(self.context_offsets)  # raises for one-sided offsets
         self.reversal_probability = reversal_probability
+        if not 0.0 <= retarget_probability <= 1.0:
+            raise ValueError(f"retarget_probability must be in [0, 1], got {retarget_probability}")
+        if retarget_probability > 0:
+            retargeted_offsets(self.context_offsets)  # raises for contexts all ahead
+        self.retarget_probability = retarget_probability
 
     def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
         """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
@@ -257,9 +270,25 @@ class SfMModel(nn.Module):
             rgb_ctx, _ = reverse_samples(
                 rgb_ctx, self.context_offsets, self.reversal_probability, generator=generator
             )
+        offsets, retargeted = None, None
+        if self.training and self.retarget_probability > 0:
+            rgb_tgt, rgb_ctx, offsets, retargeted = retarget_to_first_frame(
+                rgb_tgt,
+                rgb_ctx,
+                self.context_offsets,
+                self.retarget_probability,
+                generator=generator,
+            )
         net_tgt, net_ctx = self.network_inputs(rgb_tgt, rgb_ctx, generator)
-        disps, T_ctx_tgt = self.predict_geometry(net_tgt, net_ctx, generator)
-        loss, depth, warped = self.objective(rgb_tgt, rgb_ctx, K, disps, T_ctx_tgt, generator)
+        disps, T_ctx_tgt = self.predict_geometry(net_tgt, net_ctx, generator, offsets)
+        # A re-targeted sample's contexts both lie ahead of its target, the far one two
+        # frames away: under the per-pixel minimum the near one would win nearly everywhere
+        # and the far pair's pose would get almost no gradient, least of all where it is
+        # wrong, so those samples average their sources (occlusion is no reason for the
+        # minimum there: both contexts see the scene from the same side).
+        loss, depth, warped = self.objective(
+            rgb_tgt, rgb_ctx, K, disps, T_ctx_tgt, generator, average_sources=retargeted
+        )
         return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
 
     def network_inputs(
@@ -276,10 +305,21 @@ class SfMModel(nn.Module):
         return frames[:, 0], frames[:, 1:]
 
     def predict_geometry(
-        self, net_tgt: torch.Tensor, net_ctx: torch.Tensor, generator: torch.Generator | None
+        self,
+        net_tgt: torch.Tensor,
+        net_ctx: torch.Tensor,
+        generator: torch.Generator | None,
+        offsets: torch.Tensor | None = None,
     ) -> tuple[list[torch.Tensor], torch.Tensor]:
-        """Both networks: target disparities per scale and (B, N, 4, 4) ``T_ctx_tgt``."""
+        """Both networks: target disparities per scale and (B, N, 4, 4) ``T_ctx_tgt``.
+
+        ``offsets``: (B, N) per-sample context offsets where they differ between samples
+        (re-targeted samples); None: ``context_offsets`` for every sample. The sign of an
+        offset decides the temporal order of the pose pair and whether its output is inverted.
+        """
         B, N, C, H, W = net_ctx.shape
+        if offsets is None:
+            offsets = torch.tensor(self.context_offsets, device=net_ctx.device).expand(B, N)
         disps = self.depth_net(net_tgt)  # per scale (B, 1, H_s, W_s)
         ctx_disps: list[torch.Tensor | None] = [None] * N
         if self.pose_net.two_stream:
@@ -288,18 +328,21 @@ class SfMModel(nn.Module):
             ctx_disps = list(flat.reshape(B, N, 1, H, W).unbind(dim=1))
 
         transforms = []
-        for index, offset in enumerate(self.context_offsets):
-            ctx_disp = ctx_disps[index]
-            if offset > 0:
-                T_ctx_tgt = self.predict_pose(
-                    net_tgt, net_ctx[:, index], disps[0], ctx_disp, generator
-                )
-            else:
-                T_tgt_ctx = self.predict_pose(
-                    net_ctx[:, index], net_tgt, ctx_disp, disps[0], generator
-                )
-                T_ctx_tgt = invert_transform(T_tgt_ctx)
-            transforms.append(T_ctx_tgt)
+        for index in range(N):
+            # For a context after the target the pair is (target, context) and its pose is
+            # T_ctx_tgt; before it, (context, target), whose pose T_tgt_ctx is inverted.
+            after = offsets[:, index] > 0  # (B,)
+            ctx_rgb, ctx_disp = net_ctx[:, index], ctx_disps[index]
+            first_rgb = _per_sample(after, net_tgt, ctx_rgb)
+            second_rgb = _per_sample(after, ctx_rgb, net_tgt)
+            first_disp, second_disp = None, None
+            if ctx_disp is not None:
+                first_disp = _per_sample(after, disps[0], ctx_disp)
+                second_disp = _per_sample(after, ctx_disp, disps[0])
+            T_second_first = self.predict_pose(
+                first_rgb, second_rgb, first_disp, second_disp, generator
+            )
+            transforms.append(_per_sample(after, T_second_first, invert_transform(T_second_first)))
         return disps, torch.stack(transforms, dim=1)
 
     def objective(
@@ -310,8 +353,13 @@ class SfMModel(nn.Module):
         disps: list[torch.Tensor],
         T_ctx_tgt: torch.Tensor,
         generator: torch.Generator | None = None,
+        *,
+        average_sources: torch.Tensor | None = None,
     ) -> tuple[LossTerms, torch.Tensor, torch.Tensor]:
         """Warp the clean contexts with every scale's depth and evaluate the loss.
+
+        ``average_sources``: (B,) bool, samples whose loss averages the sources instead of
+        the configured per-pixel minimum (``models.losses.multiscale_loss``).
 
         Returns:
             The loss terms, the (B, 1, H, W) scale-0 depth and the (B, N, 3, H, W) contexts
@@ -333,6 +381,7 @@ class SfMModel(nn.Module):
             smoothness_weight=self.smoothness_weight,
             automask=self.automask,
             min_over_sources=self.min_over_sources,
+            average_sources=average_sources,
             generator=generator,
         )
         return loss, 1.0 / inv_depths[0], warped[0]
@@ -354,3 +403,10 @@ class SfMModel(nn.Module):
             padding_mode=self.padding_mode,
         )
         return warped.reshape(B, N, C, H, W)
+
+
+def _per_sample(
+    condition: torch.Tensor, if_true: torch.Tensor, if_false: torch.Tensor
+) -> torch.Tensor:
+    """``if_true`` where the (B,) bool ``condition`` holds, else ``if_false`` (both (B, ...))."""
+    return torch.where(condition.view(-1, *[1] * (if_true.dim() - 1)), if_true, if_false)

@@ -70,6 +70,7 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
         color_jitter=augmentation_spec(cfg.augment.color_jitter, ColorJitterSpec),
         mirror_probability=cfg.augment.mirror_probability,
         reversal_probability=cfg.augment.reversal_probability,
+        retarget_probability=cfg.augment.retarget_probability,
     )
 
 

@@ -99,6 +99,11 @@ class AugmentConfig:
     # net sees first of a pair comes with one motion only (models.augment.reverse_samples);
     # 0: off, as trained before the thirteenth session.
     reversal_probability: float = 0.0
+    # Make a sample's earliest frame its target, so its contexts lie one and two frames ahead
+    # and the first image of a pose pair comes with more than one step
+    # (models.augment.retarget_to_first_frame); 0: off, as trained before the fourteenth
+    # session.
+    retarget_probability: float = 0.0
 
 
 @dataclass(**_FROZEN)
@@ -401,6 +406,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         problems.append("augment.mirror_probability must be in [0, 1]")
     if not 0.0 <= cfg.augment.reversal_probability <= 1.0:
         problems.append("augment.reversal_probability must be in [0, 1]")
+    if not 0.0 <= cfg.augment.retarget_probability <= 1.0:
+        problems.append("augment.retarget_probability must be in [0, 1]")
     for name in ("batch_size", "epochs"):
         if getattr(cfg.optim, name) < 1:
             problems.append(f"optim.{name} must be at least 1")

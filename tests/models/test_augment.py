@@ -17,6 +17,7 @@ from models.augment import (
     draw_squares,
     mirror_samples,
     patch_side_range,
+    retarget_to_first_frame,
     reversal_permutation,
     reverse_samples,
     sample_patch_masks,
@@ -152,6 +153,28 @@ def test_reversal_needs_an_opposite_for_every_offset() -> None:
     assert reversal_permutation((1, -1)) == [1, 0]
     with pytest.raises(ValueError, match=r"\[2\] in \[-1, 1, 2\] have no opposite"):
         reversal_permutation((-1, 1, 2))
+
+
+def test_retarget_moves_the_drawn_samples_onto_their_earliest_frame() -> None:
+    B, H, W = 64, 4, 6
+    tgt, ctx = torch.rand(B, 3, H, W), torch.rand(B, 4, 3, H, W)  # offsets (-2, -1, 1, 2)
+    out_tgt, out_ctx, offsets, draw = retarget_to_first_frame(
+        tgt, ctx, (-2, -1, 1, 2), 0.5, generator=torch.Generator().manual_seed(0)
+    )
+    assert 16 < int(draw.sum()) < 48
+    for i in range(B):
+        if draw[i]:  # target t-2; contexts t (in t-2's place), t-1, t+1, t+2
+            assert torch.equal(out_tgt[i], ctx[i, 0])
+            assert torch.equal(out_ctx[i], torch.stack([tgt[i], *ctx[i, 1:]]))
+            assert offsets[i].tolist() == [2, 1, 3, 4]
+        else:
+            assert torch.equal(out_tgt[i], tgt[i]) and torch.equal(out_ctx[i], ctx[i])
+            assert offsets[i].tolist() == [-2, -1, 1, 2]
+    assert not retarget_to_first_frame(tgt, ctx, (-2, -1, 1, 2), 0.0)[3].any()
+    _, moved, offsets, _ = retarget_to_first_frame(tgt, ctx[:, 1:3], (-1, 1), 1.0)
+    assert torch.equal(moved[:, 0], tgt) and offsets.unique().tolist() == [1, 2]
+    with pytest.raises(ValueError, match="a context before the target"):
+        retarget_to_first_frame(tgt, ctx[:, 2:], (1, 2), 0.5)
 
 
 def _pair(seed: int) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:

@@ -187,6 +187,31 @@ def test_multiscale_loss_average_reprojection_ablation(min_over_sources: bool) -
         assert float(terms.photometric) > 0.05
 
 
+def test_per_sample_source_averaging_under_the_minimum() -> None:
+    # Sample 0 averages its sources (a re-targeted sample), sample 1 takes the per-pixel
+    # minimum: each scores as the whole-batch mode would score it alone.
+    target = torch.rand(2, 3, 8, 8)
+    warped = [torch.stack([target, torch.rand(2, 3, 8, 8)], dim=1)]  # source 0 is perfect
+    kwargs = {"ssim_weight": 0.85, "smoothness_weight": 0.0, "automask": False}
+
+    def photometric(sample: int, **how: object) -> float:
+        one = [warped[0][sample : sample + 1]]
+        inv = [torch.ones(1, 1, 8, 8)]
+        return float(
+            multiscale_loss(
+                target[sample : sample + 1], one[0], one, inv, **kwargs, **how
+            ).photometric
+        )
+
+    mixed = multiscale_loss(
+        target, warped[0], warped, [torch.ones(2, 1, 8, 8)],
+        average_sources=torch.tensor([True, False]), **kwargs,
+    )  # fmt: skip
+    alone = 0.5 * (photometric(0, min_over_sources=False) + photometric(1))
+    assert photometric(1) < 1e-5 < photometric(0, min_over_sources=False)
+    torch.testing.assert_close(float(mixed.photometric), alone, rtol=1e-6, atol=0)
+
+
 def test_automask_in_multiscale_loss_uses_unwarped_sources() -> None:
     # A static sample whose warps are wrong: with auto-masking the identity terms win and the
     # loss is ~0; without it the bad warps are paid for.

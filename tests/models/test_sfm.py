@@ -212,6 +212,60 @@ def test_reversal_trains_on_the_sample_played_backwards_and_never_acts_in_eval()
     torch.testing.assert_close(in_eval.loss.total, plain_eval.loss.total, rtol=1e-6, atol=0)
 
 
+def test_retargeting_trains_on_the_first_frame_with_contexts_ahead_and_averaged_sources() -> None:
+    """With probability 1 a training forward is the plain forward of the sample re-targeted
+    onto frame t-1: contexts t and t+1 at offsets +1 and +2 (pose pairs (I_t-1, I_t) and
+    (I_t-1, I_t+1), neither inverted), the loss averaged over the two sources."""
+    H, W, B = 32, 48, 2
+    tgt, ctx, K = torch.rand(B, 3, H, W), torch.rand(B, 2, 3, H, W), make_K(H, W, B)
+    retargeting = build_sfm_model(small_config("augment.retarget_probability=1.0"))
+    ahead = build_sfm_model(
+        small_config("data.context_offsets=[1, 2]", "loss.min_over_sources=false")
+    )
+    ahead.load_state_dict(retargeting.state_dict())
+    after_draw = torch.Generator().manual_seed(0)
+    torch.rand(B, generator=after_draw)  # the re-targeting's per-sample draw
+    moved_ctx = torch.stack([tgt, ctx[:, 1]], dim=1)
+    with torch.no_grad():
+        out = retargeting.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+        expected = ahead.train()(ctx[:, 0], moved_ctx, K, generator=after_draw)
+        torch.testing.assert_close(out.T_ctx_tgt, expected.T_ctx_tgt, rtol=0, atol=1e-6)
+        # Only the auto-mask's 1e-5 tie-break noise differs: drawn per source here, once for
+        # the averaged identity error there.
+        torch.testing.assert_close(out.loss.total, expected.loss.total, rtol=0, atol=1e-4)
+        in_eval = retargeting.eval()(tgt, ctx, K)
+        plain_eval = build_sfm_model(small_config()).eval()
+        plain_eval.load_state_dict(retargeting.state_dict())
+        torch.testing.assert_close(
+            in_eval.loss.total, plain_eval(tgt, ctx, K).loss.total, rtol=1e-6, atol=0
+        )
+
+
+def test_retargeting_decides_pair_order_and_inversion_per_sample() -> None:
+    """In a batch where one sample is re-targeted and one is not, each gets the transforms
+    its own plain forward gives (augmentations that draw per pair switched off)."""
+    H, W = 32, 48
+    quiet = ["augment.noise_patches.enabled=false", "augment.color_jitter.enabled=false"]
+    retargeting = build_sfm_model(small_config("augment.retarget_probability=0.5", *quiet))
+    seed = next(
+        s for s in range(100)
+        if torch.rand(2, generator=torch.Generator().manual_seed(s)).lt(0.5).tolist()
+        == [True, False]
+    )  # fmt: skip
+    tgt, ctx, K = torch.rand(2, 3, H, W), torch.rand(2, 2, 3, H, W), make_K(H, W, 2)
+    behind_and_ahead = build_sfm_model(small_config(*quiet))
+    ahead = build_sfm_model(small_config("data.context_offsets=[1, 2]", *quiet))
+    for model in (behind_and_ahead, ahead):
+        model.load_state_dict(retargeting.state_dict())
+    with torch.no_grad():
+        out = retargeting.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(seed))
+        moved = ahead.eval()(ctx[:1, 0], torch.stack([tgt[:1], ctx[:1, 1]], dim=1), K[:1])
+        kept = behind_and_ahead.eval()(tgt[1:], ctx[1:], K[1:])
+    torch.testing.assert_close(out.T_ctx_tgt[:1], moved.T_ctx_tgt, rtol=0, atol=1e-6)
+    torch.testing.assert_close(out.T_ctx_tgt[1:], kept.T_ctx_tgt, rtol=0, atol=1e-6)
+    torch.testing.assert_close(out.depth[:1], moved.depth, rtol=1e-5, atol=0)
+
+
 def test_mirroring_trains_on_the_flipped_sample_and_never_acts_in_eval() -> None:
     """With probability 1 a training forward is exactly the plain forward of the flipped
     sample (images and cx mirrored), given the same random stream after the mirror's draw."""
