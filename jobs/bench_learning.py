@@ -31,7 +31,10 @@ errors, the per-frame yaw and step-length correlations with the ground truth tel
 from a constant motion (a pose net with dead towers scored 0.89x straight-ahead that way), and
 the static share (``pipeline.metrics.static_pair_shares``: the step length the net predicts for
 a frame paired with itself, over the one it predicts for the true pair) tells a net that
-measures the motion (near 0) from one that reads it off the first image (near 1).
+measures the motion (near 0) from one that reads it off the first image (near 1), and so does
+the stride-2 ratio (``pipeline.metrics.stride2_step_ratios``: the step it predicts for frames
+two apart over the one for consecutive frames; about 2, the truth, against 1), on pairs like
+those it trained on.
 
 The tables and a learning-curve figure are logged to a ``summary`` run of the experiment
 ``learning-benchmark`` (tracking store: ``$MLFLOW_TRACKING_URI``, else the project's default),
@@ -308,6 +311,7 @@ def score_model(
             depth_crop="none",
             mirror_average=mirror_average,
             static_pairs=True,
+            stride_pairs=True,
         )
         for ref in sequence_refs("kitti-odometry", str(root), names or [])
     ]
@@ -444,6 +448,7 @@ def _row(name: str, steps: str, test: dict[str, float], train: dict[str, float] 
         f"{_cell(test, 't_rel_snippet', 1)} | {_cell(test, 'r_rel_snippet', 2)} | "
         f"{_cell(test, 'yaw_corr', 2)} | {_cell(test, 'yaw_gain', 2)} | "
         f"{_cell(test, 'step_corr', 2)} | {_cell(test, 'static_t_share', 2)} | "
+        f"{_cell(test, 'stride2_step_ratio', 2)} | "
         f"{_cell(test, 'depth_abs_rel')} | {_cell(test, 'depth_a1')} | {train_ate} | "
         f"{train_depth} |"
     )
@@ -455,9 +460,9 @@ TRAINED_WEIGHTS = "trained weights, not their average"  # optim.weight_average_d
 HEADER = [
     "| model | steps | test ATE5 (m) | test ATE3 (m) | test t_rel % (snippet) | "
     "test r_rel deg/100m (snippet) | test yaw corr | test yaw gain | test step corr | "
-    "test static share | test depth abs rel | test delta<1.25 | train ATE5 (m) | "
-    "train depth abs rel |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    "test static share | test stride-2 ratio | test depth abs rel | test delta<1.25 | "
+    "train ATE5 (m) | train depth abs rel |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
 ]
 
 
@@ -590,7 +595,10 @@ def benchmark_learning(
         f"10 paths; train: 2 of the training worlds ({size.train_frames} frames of the 00/02 "
         "paths). Snippet ATE "
         "per the SfMLearner protocol (per-snippet least-squares scale); t_rel/r_rel over "
-        "100-800 m segments after the iterative snippet scaling."
+        "100-800 m segments after the iterative snippet scaling. Stride-2 ratio: the step "
+        "the pose net predicts for frames two apart over its step for consecutive ones (1 for "
+        "a net that reads the step off the first image; the test worlds' true ratio is "
+        f"{_cell(mains[0].last[1], 'stride2_step_ratio_true', 2)})."
         + (
             " Arms trained by an earlier invocation and scored here from their mlflow runs: "
             + "; ".join(f"{name} {run_id}" for name, run_id in reused_arms.items())

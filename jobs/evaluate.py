@@ -99,6 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
         "the motion off single images; a second pose-net pass)",
     )
     model.add_argument(
+        "--stride-pairs",
+        action="store_true",
+        help="also predict the motion of frames two apart and report the stride-2 step ratio: "
+        "that step over the one-frame step (about 2 for a net that measures the motion, 1 for "
+        "one that reads it off the first image; the truth beside it; another pose-net pass)",
+    )
+    model.add_argument(
         "--trained-weights",
         action="store_true",
         help="evaluate the trained weights of a checkpoint that also has their moving average "

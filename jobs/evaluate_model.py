@@ -136,6 +136,7 @@ def evaluate_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
                         on_progress=_progress(ref.name),
                         mirror_average=args.mirror_average,
                         static_pairs=args.static_pairs,
+                        stride_pairs=args.stride_pairs,
                     )
                 )
             except ValueError as error:
@@ -168,6 +169,7 @@ def _log(uri, args, checkpoint, results, files, table, source: str, root: str) -
                 "depth_crop": args.depth_crop,
                 "mirror_average": args.mirror_average,
                 "static_pairs": args.static_pairs,
+                "stride_pairs": args.stride_pairs,
                 "trained_weights": args.trained_weights,
             }
         )

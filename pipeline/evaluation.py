@@ -30,6 +30,7 @@ from pipeline.metrics import (
     format_metric,
     motion_correlations,
     static_pair_shares,
+    stride2_step_ratios,
 )
 from pipeline.trajectory import chain_relative_transforms
 from pipeline.validation import resize_depth
@@ -62,6 +63,7 @@ class SequenceEvaluation:
     depth_images: int = 0
     depth_samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
     static_shares: dict[str, float] = field(default_factory=dict)  # metrics.static_pair_shares
+    stride_ratios: dict[str, float] = field(default_factory=dict)  # metrics.stride2_step_ratios
 
     def metrics(self) -> dict[str, float]:
         """Flat metric dict (the JSON/mlflow view)."""
@@ -82,6 +84,7 @@ class SequenceEvaluation:
         }
         values |= motion_correlations(self.gt, self.est)
         values |= self.static_shares
+        values |= self.stride_ratios
         values |= {f"depth_{name}": value for name, value in self.depth.items()}
         return values
 
@@ -98,9 +101,12 @@ def evaluate_sequence(
     on_progress: Callable[[int], None] | None = None,
     mirror_average: bool = False,
     static_pairs: bool = False,
+    stride_pairs: bool = False,
 ) -> SequenceEvaluation:
     """Predict and score one sequence (see the module docstring); ``static_pairs`` adds
-    ``static_t_share`` / ``static_yaw_share`` (``metrics.static_pair_shares``)."""
+    ``static_t_share`` / ``static_yaw_share`` (``metrics.static_pair_shares``),
+    ``stride_pairs`` ``stride2_step_ratio`` and its ``_true`` (``metrics.stride2_step_ratios``;
+    a sequence of 3 frames or more)."""
     size = (cfg.data.width, cfg.data.height)
     poses: list[np.ndarray] = []
     stamps: list[float | None] = []
@@ -139,6 +145,7 @@ def evaluate_sequence(
         on_progress=on_progress,
         mirror_average=mirror_average,
         static_pairs=static_pairs,
+        stride_pairs=stride_pairs,
     )
     result = score_trajectory(
         name, np.stack(poses), prediction.T_next_prev, stamps, frames_per_s=prediction.frames_per_s
@@ -149,6 +156,10 @@ def evaluate_sequence(
     result.depth_samples = samples
     if prediction.T_static is not None:
         result.static_shares = static_pair_shares(prediction.T_static, prediction.T_next_prev)
+    if prediction.T_skip is not None and len(prediction.T_skip):
+        result.stride_ratios = stride2_step_ratios(
+            prediction.T_skip, prediction.T_next_prev, np.stack(poses)
+        )
     return result
 
 
@@ -216,6 +227,16 @@ def format_table(results: Sequence[SequenceEvaluation]) -> str:
             ("static share, step", lambda m: format_metric(m["static_t_share"], 2)),
             ("static share, turn", lambda m: format_metric(m["static_yaw_share"], 2)),
         ]
+    if any(r.stride_ratios for r in results):
+        rows.append(
+            (
+                "stride-2 step ratio (true)",
+                lambda m: (
+                    f"{format_metric(m.get('stride2_step_ratio', math.nan), 2)} "
+                    f"({format_metric(m.get('stride2_step_ratio_true', math.nan), 2)})"
+                ),
+            )
+        )
     metrics = [r.metrics() for r in results]
     lines = [header]
     for label, cell in rows:

@@ -81,6 +81,9 @@ class SequencePrediction:
     # (N-1, 4, 4) the motion predicted for each pair's first frame paired with itself (the
     # truth: identity), when asked for (``static_pairs``); see metrics.static_pair_shares
     T_static: np.ndarray | None = None
+    # (N-2, 4, 4) T_{t+2}_t predicted from the pair (I_t, I_t+2), when asked for
+    # (``stride_pairs``); see metrics.stride2_step_ratios
+    T_skip: np.ndarray | None = None
 
     @property
     def frames_per_s(self) -> float:
@@ -108,6 +111,7 @@ def predict_sequence(
     on_progress: Callable[[int], None] | None = None,
     mirror_average: bool = False,
     static_pairs: bool = False,
+    stride_pairs: bool = False,
 ) -> SequencePrediction:
     """Pairwise motion of consecutive frames (and optionally every frame's depth).
 
@@ -120,16 +124,22 @@ def predict_sequence(
         mirror_average: average each motion with the mirrored pair's (``SfMModel.predict_pose``).
         static_pairs: also predict the motion of each pair's first frame paired with itself
             (``SequencePrediction.T_static``; a second pose pass).
+        stride_pairs: also predict the motion of every pair of frames two apart,
+            ``(I_t, I_t+2)`` (``SequencePrediction.T_skip``; another pose pass).
 
     Raises:
         ValueError: fewer than 2 frames.
     """
     model.eval()
     needs_disp = model.pose_net.two_stream or on_depth is not None
+    two_stream = model.pose_net.two_stream
     motions: list[torch.Tensor] = []
     statics: list[torch.Tensor] = []
-    last_image: torch.Tensor | None = None  # (1, 3, H, W) of the previous chunk
-    last_disp: torch.Tensor | None = None
+    skips: list[torch.Tensor] = []
+    # The last two frames (and disparities) of the previous chunks: pairs reach back over
+    # chunk boundaries, by one frame for consecutive pairs, by two for the stride-2 ones.
+    tail_images: torch.Tensor | None = None
+    tail_disp: torch.Tensor | None = None
     done = 0
     start = time.perf_counter()
     for images in _chunks(frames, batch_size):
@@ -138,32 +148,26 @@ def predict_sequence(
             depth = (1.0 / model.inv_depth(disp))[:, 0].numpy()
             for offset, frame_depth in enumerate(depth):
                 on_depth(done + offset, frame_depth)
-        if last_image is not None:
-            firsts = torch.cat([last_image, images[:-1]])
-            seconds = images
-            disp_firsts = None if disp is None else torch.cat([last_disp, disp[:-1]])
-            disp_seconds = disp
-        else:
-            firsts, seconds = images[:-1], images[1:]
-            disp_firsts = None if disp is None else disp[:-1]
-            disp_seconds = None if disp is None else disp[1:]
+        known = images if tail_images is None else torch.cat([tail_images, images])
+        known_disp = disp if tail_disp is None or disp is None else torch.cat([tail_disp, disp])
+        new = len(known) - len(images)  # index in ``known`` of this chunk's first frame
+        pose_disp = known_disp if two_stream else None
+        firsts, seconds, disp_firsts, disp_seconds = _pairs_into(known, pose_disp, new, 1)
         if len(firsts):
-            two_stream = model.pose_net.two_stream
             motions.append(
                 model.predict_pose(
-                    firsts,
-                    seconds,
-                    disp_firsts if two_stream else None,
-                    disp_seconds if two_stream else None,
-                    mirror_average=mirror_average,
+                    firsts, seconds, disp_firsts, disp_seconds, mirror_average=mirror_average
                 )
             )
             if static_pairs:
                 statics.append(
                     model.predict_static_pose(firsts, disp_firsts, mirror_average=mirror_average)
                 )
-        last_image = images[-1:]
-        last_disp = None if disp is None else disp[-1:]
+        if stride_pairs and len(known) - max(new, 2) > 0:
+            skip_pairs = _pairs_into(known, pose_disp, new, 2)
+            skips.append(model.predict_pose(*skip_pairs, mirror_average=mirror_average))
+        tail_images = known[-2:]
+        tail_disp = None if known_disp is None else known_disp[-2:]
         done += len(images)
         if on_progress is not None:
             on_progress(done)
@@ -174,4 +178,25 @@ def predict_sequence(
         done,
         time.perf_counter() - start,
         torch.cat(statics).double().numpy() if static_pairs else None,
+        _stacked(skips) if stride_pairs else None,
     )
+
+
+def _pairs_into(
+    frames: torch.Tensor, disp: torch.Tensor | None, new: int, stride: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """(firsts, seconds, their disparities) of every pair ``stride`` frames apart among
+    ``frames`` (K, 3, H, W) whose second frame is one of the new ones (index ``new`` on);
+    disparities None when ``disp`` (K, 1, H, W) is None."""
+    begin = max(new, stride)
+    end = len(frames) - stride
+    if disp is None:
+        return frames[begin - stride : end], frames[begin:], None, None
+    return frames[begin - stride : end], frames[begin:], disp[begin - stride : end], disp[begin:]
+
+
+def _stacked(transforms: list[torch.Tensor]) -> np.ndarray:
+    """(M, 4, 4) float64 of the (B_i, 4, 4) ``transforms``; (0, 4, 4) when there is none."""
+    if not transforms:
+        return np.zeros((0, 4, 4))
+    return torch.cat(transforms).double().numpy()

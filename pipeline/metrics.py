@@ -186,6 +186,44 @@ def static_pair_shares(static_steps: np.ndarray, moving_steps: np.ndarray) -> di
     }
 
 
+def stride2_step_ratios(
+    T_skip: np.ndarray, T_next_prev: np.ndarray, gt_world_cam: np.ndarray
+) -> dict[str, float]:
+    """The step a pose net predicts over two frames against its step over one, and the truth.
+
+    A net that measures the motion between its inputs predicts about twice the step for
+    ``(I_t, I_t+2)`` as for ``(I_t, I_t+1)`` (exactly the true ratio for a car at constant
+    speed); one that reads the step off the first image predicts the same for both: 1.
+
+    Args:
+        T_skip: (M, 4, 4) predicted ``T_{t+2}_t`` for t = 0..M-1.
+        T_next_prev: (M+1, 4, 4) or longer, predicted ``T_{t+1}_t`` from t = 0.
+        gt_world_cam: (M+2, 4, 4) or longer, true ``T_world_cam`` of the frames.
+
+    Returns:
+        ``stride2_step_ratio`` (mean two-frame step over mean one-frame step of the same first
+        frames) and ``stride2_step_ratio_true`` (the same of the true motion); NaN where the
+        one-frame steps' mean is 0.
+    """
+    M = len(T_skip)
+    if M < 1 or len(T_next_prev) < M or len(gt_world_cam) < M + 2:
+        raise ValueError(
+            f"{M} two-frame motions need at least {M} one-frame motions and {M + 2} poses; got "
+            f"{len(T_next_prev)} and {len(gt_world_cam)}"
+        )
+    centres = gt_world_cam[: M + 2, :3, 3]
+    return {
+        "stride2_step_ratio": mean_ratio(
+            np.linalg.norm(T_skip[:, :3, 3], axis=1),
+            np.linalg.norm(T_next_prev[:M, :3, 3], axis=1),
+        ),
+        "stride2_step_ratio_true": mean_ratio(
+            np.linalg.norm(centres[2:] - centres[:-2], axis=1),
+            np.linalg.norm(centres[1:-1] - centres[:-2], axis=1),
+        ),
+    }
+
+
 def mean_ratio(numerators: np.ndarray, denominators: np.ndarray) -> float:
     """mean(numerators) / mean(denominators), non-negative values (M,); NaN when the
     denominators' mean is 0."""

@@ -102,7 +102,7 @@ def test_a_run_id_is_evaluated_and_logged_as_a_linked_run(kitti: Path, tmp_path:
 
     result = _evaluate(
         "--run", model_run, "--kitti-odometry", str(kitti), "--out", str(tmp_path / "eval"),
-        "--mlflow-uri", uri, "--mirror-average", "--static-pairs",
+        "--mlflow-uri", uri, "--mirror-average", "--static-pairs", "--stride-pairs",
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     client = MlflowClient(tracking_uri=uri)
@@ -112,9 +112,12 @@ def test_a_run_id_is_evaluated_and_logged_as_a_linked_run(kitti: Path, tmp_path:
     assert evaluation.data.params["mirror_average"] == "True"
     assert evaluation.data.params["trained_weights"] == "False"
     assert evaluation.data.params["static_pairs"] == "True"
+    assert evaluation.data.params["stride_pairs"] == "True"
     for sequence in ("00", "01"):  # all sequences by default
         assert np.isfinite(evaluation.data.metrics[f"{sequence}/ate5_mean"])
         assert evaluation.data.metrics[f"{sequence}/static_t_share"] > 0
+        assert evaluation.data.metrics[f"{sequence}/stride2_step_ratio"] > 0
+        assert evaluation.data.metrics[f"{sequence}/stride2_step_ratio_true"] > 1
         names = {a.path for a in client.list_artifacts(evaluation_id, sequence)}
         assert f"{sequence}/trajectory_kitti.txt" in names and f"{sequence}/odometry.png" in names
 

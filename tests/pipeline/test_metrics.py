@@ -31,6 +31,7 @@ from pipeline.metrics import (
     snippet_ate_from_positions,
     snippet_positions,
     static_pair_shares,
+    stride2_step_ratios,
     trajectory_distances,
     umeyama_alignment,
     yaw_angle,
@@ -459,3 +460,19 @@ def test_motion_correlations_tell_a_motion_follower_from_a_constant_step(
     assert motion_correlations(gt, chain_relative_transforms(mirrored))["yaw_corr"] < -0.99
     with pytest.raises(ValueError, match="at least 2 frames"):
         motion_correlations(gt[:1], gt[:1])
+
+
+def test_stride2_step_ratios_tell_a_motion_reader_from_an_image_reader(
+    kitti_odometry: Path,
+) -> None:
+    gt = read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:300]
+    moving = relative_transforms(gt)  # (299, 4, 4) true T_{t+1}_t
+    skip = np.linalg.inv(gt[2:]) @ gt[:-2]  # (298, 4, 4) true T_{t+2}_t
+    measured = stride2_step_ratios(skip, moving, gt)
+    # The truth is about 2 (the car barely changes speed in 0.2 s) and a net that measures
+    # the motion matches it; one that reads the step off the first image predicts 1.
+    assert measured["stride2_step_ratio"] == pytest.approx(measured["stride2_step_ratio_true"])
+    assert 1.9 < measured["stride2_step_ratio_true"] < 2.01
+    assert stride2_step_ratios(moving[:-1], moving, gt)["stride2_step_ratio"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="298 two-frame motions need at least 298 one-frame"):
+        stride2_step_ratios(skip, moving, gt[:299])

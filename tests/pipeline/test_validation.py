@@ -344,6 +344,28 @@ def test_sequence_prediction_gives_the_static_pair_of_every_first_frame() -> Non
         np.testing.assert_allclose(both.T_static[i], expected[0].double().numpy(), atol=1e-6)
 
 
+@pytest.mark.parametrize("two_stream", [True, False])
+def test_sequence_prediction_gives_every_pair_two_frames_apart(two_stream: bool) -> None:
+    sfm = tiny_model(f"pose_net.two_stream={str(two_stream).lower()}").eval()
+    frames = [
+        np.random.default_rng(i).random((HEIGHT, WIDTH, 3), dtype=np.float32) for i in range(6)
+    ]
+    whole = predict_sequence(sfm, frames, batch_size=6)
+    assert whole.T_skip is None
+    for batch_size in (1, 2, 4):  # pairs across one and two chunk boundaries
+        both = predict_sequence(sfm, frames, batch_size=batch_size, stride_pairs=True)
+        np.testing.assert_allclose(both.T_next_prev, whole.T_next_prev, atol=1e-6)
+        assert both.T_skip is not None and both.T_skip.shape == (4, 4, 4)
+        for i in range(4):
+            first, second = (torch.from_numpy(frames[j]).permute(2, 0, 1)[None] for j in (i, i + 2))
+            with torch.no_grad():
+                expected = sfm.predict_pose(
+                    first, second, sfm.pose_disparity(first), sfm.pose_disparity(second)
+                )
+            np.testing.assert_allclose(both.T_skip[i], expected[0].double().numpy(), atol=1e-6)
+    assert predict_sequence(sfm, frames[:2], stride_pairs=True).T_skip.shape == (0, 4, 4)
+
+
 def test_inverse_depth_variation_is_scale_free_and_zero_for_a_flat_map() -> None:
     # A road seen from a car: inverse depth grows linearly from the horizon row down.
     rows = torch.linspace(0.1, 2.0, 40)
