@@ -72,7 +72,7 @@ from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_tra
 from pipeline.inference import load_model
 from pipeline.job_output import job_result
 from pipeline.metrics import STRAIGHT_AHEAD_STEP, depth_errors, format_metric
-from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV
+from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV, STRIDE2_RATIO
 
 REPO = Path(__file__).resolve().parents[1]
 CURVES_PNG = REPO / "docs" / "learning_curves.png"
@@ -364,21 +364,23 @@ def _history(client: MlflowClient, run_id: str, key: str) -> list[Any]:
 
 
 def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
-    """Validation 5-frame ATE, yaw gain, depth abs rel, depth variation and photometric loss
-    over training steps, one line per run."""
+    """Validation 5-frame ATE, yaw gain, stride-2 step ratio, depth abs rel, depth variation
+    and photometric loss over training steps, one line per run (runs trained before a metric
+    existed have no line in its panel)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     client = MlflowClient(tracking_uri=uri)
-    figure = Figure(figsize=(20.0, 4.5), dpi=100)
+    figure = Figure(figsize=(24.0, 4.5), dpi=100)
     FigureCanvasAgg(figure)
-    axes = figure.subplots(1, 5)
+    axes = figure.subplots(1, 6)
     for key, ax, label in (
         ("val_ate5_mean", axes[0], "validation ATE, 5 frames (m)"),
         ("val_yaw_gain", axes[1], "validation yaw gain (1: full turns, 0: none)"),
-        ("val_abs_rel", axes[2], "validation depth abs rel"),
-        (DEPTH_VARIATION, axes[3], "validation inverse-depth variation (std/mean)"),
-        ("val_photometric", axes[4], "validation photometric loss"),
+        (STRIDE2_RATIO, axes[2], "validation stride-2 step ratio (1: read off one image)"),
+        ("val_abs_rel", axes[3], "validation depth abs rel"),
+        (DEPTH_VARIATION, axes[4], "validation inverse-depth variation (std/mean)"),
+        ("val_photometric", axes[5], "validation photometric loss"),
     ):
         for run in runs:
             history = _history(client, run.run_id, key)
@@ -394,9 +396,14 @@ def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
                         label="constant straight-ahead")  # fmt: skip
     axes[1].axhline(1.0, color="0.4", linestyle="--", linewidth=1, label="the true turns")
     axes[1].legend(fontsize=7)
-    axes[3].axhline(FLAT_DEPTH_CV, color="0.4", linestyle="--", linewidth=1,
+    truth = [h for run in runs for h in _history(client, run.run_id, f"{STRIDE2_RATIO}_true")]
+    if truth:
+        axes[2].axhline(truth[-1].value, color="0.4", linestyle="--", linewidth=1,
+                        label="the true ratio")  # fmt: skip
+        axes[2].legend(fontsize=7)
+    axes[4].axhline(FLAT_DEPTH_CV, color="0.4", linestyle="--", linewidth=1,
                     label="below: a flat depth map")  # fmt: skip
-    axes[3].legend(fontsize=7)
+    axes[4].legend(fontsize=7)
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=7)
     figure.tight_layout()

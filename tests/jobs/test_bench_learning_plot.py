@@ -33,7 +33,8 @@ def test_curves_figure_is_drawn_from_a_real_store_with_a_baseline_metric(tmp_pat
     for step, ate in ((100, 0.08), (200, 0.05), (300, 0.03)):
         tracker.log_metrics(
             {"val_ate5_mean": ate, "val_ate5_straight": 0.045, "val_abs_rel": 0.3,
-             "val_inv_depth_cv": 0.9, "val_photometric": 0.06, "val_yaw_gain": ate * 10},
+             "val_inv_depth_cv": 0.9, "val_photometric": 0.06, "val_yaw_gain": ate * 10,
+             "val_stride2_step_ratio": 0.06 / ate, "val_stride2_step_ratio_true": 1.99},
             step,
         )  # fmt: skip
     tracker.end()
