@@ -292,6 +292,30 @@ def edge_aware_smoothness(inv_depth: torch.Tensor, image: torch.Tensor) -> torch
     return (grad_d_x * torch.exp(-grad_i_x)).mean() + (grad_d_y * torch.exp(-grad_i_y)).mean()
 
 
+def static_pair_share(static_vec: torch.Tensor, moving_vec: torch.Tensor) -> torch.Tensor:
+    """How much motion a pose net predicts for frames paired with themselves, scale-free.
+
+    The true motion of a frame paired with itself is the identity whatever the frame shows,
+    so this needs no label: the batch's mean translation (and rotation) length of the static
+    pairs over that of the true pairs, the latter detached, so the term cannot be lowered by
+    shrinking every motion (and with it the monocular scale) instead of comparing the frames.
+
+    Args:
+        static_vec: (B, 6) pose vectors ``[tx, ty, tz, rx, ry, rz]`` of the pairs (I, I).
+        moving_vec: (M, 6) pose vectors of true pairs of the same batch.
+
+    Returns:
+        Scalar: translation share plus rotation share (0 for a net that answers the identity;
+        about 2 for one that answers a static pair like a moving one).
+    """
+    moving = moving_vec.detach()
+    shares = [
+        static_vec[:, dof].norm(dim=-1).mean() / (moving[:, dof].norm(dim=-1).mean() + 1e-6)
+        for dof in (slice(0, 3), slice(3, 6))
+    ]
+    return shares[0] + shares[1]
+
+
 def average_where(errors: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
     """(B, N, H, W) per-source errors with the (B,) bool ``samples`` replaced by their mean
     over the N sources in every source's place, so that the minimum over sources (and the
@@ -307,6 +331,8 @@ class LossTerms(NamedTuple):
     photometric: torch.Tensor  # mean over scales of the auto-masked min-reprojection loss
     smoothness: torch.Tensor  # mean over scales of smoothness / 2^s, before lambda
     automask_fraction: torch.Tensor  # share of pixels where a warped source won (scale 0)
+    # static-pair term before its weight (models.sfm: SfMModel static_pair_weight), or None
+    static_pair: torch.Tensor | None = None
 
 
 def multiscale_loss(

@@ -44,9 +44,10 @@ from models.geometry import (
     invert_transform,
     mirror_pose_vec,
     pose_vec_to_transform,
+    transform_to_pose_vec,
     warp_image,
 )
-from models.losses import LossTerms, multiscale_loss
+from models.losses import LossTerms, multiscale_loss, static_pair_share
 from models.pose_net import DepthInput, PoseNet, depth_stream_input
 
 
@@ -85,6 +86,9 @@ class SfMModel(nn.Module):
         retarget_probability: per-sample probability of making a sample's earliest frame
             its target in training (``models.augment.retarget_to_first_frame``: contexts one
             and two frames ahead, the loss averaged over them); 0 draws nothing.
+        static_pair_weight: weight of the static-pair term in training
+            (``models.losses.static_pair_share``: the motion the pose net predicts for each
+            target paired with itself, whose truth is the identity); 0 computes nothing.
     """
 
     def __init__(
@@ -109,6 +113,7 @@ class SfMModel(nn.Module):
         mirror_probability: float = 0.0,
         reversal_probability: float = 0.0,
         retarget_probability: float = 0.0,
+        static_pair_weight: float = 0.0,
     ) -> None:
         super().__init__()
         if any(offset == 0 for offset in context_offsets):
@@ -142,6 +147,9 @@ class SfMModel(nn.Module):
         if retarget_probability > 0:
             retargeted_offsets(self.context_offsets)  # raises for contexts all ahead
         self.retarget_probability = retarget_probability
+        if static_pair_weight < 0:
+            raise ValueError(f"static_pair_weight must be >= 0, got {static_pair_weight}")
+        self.static_pair_weight = static_pair_weight
 
     def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
         """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
@@ -289,6 +297,15 @@ class SfMModel(nn.Module):
         loss, depth, warped = self.objective(
             rgb_tgt, rgb_ctx, K, disps, T_ctx_tgt, generator, average_sources=retargeted
         )
+        if self.training and self.static_pair_weight > 0:
+            # The target paired with itself (noise patches drawn for it as for any pair): a
+            # net that reads the motion off the first image answers it like the true pairs.
+            static_vec = self._pose_vec(net_tgt, net_tgt, disps[0], disps[0], generator)
+            moving_vec = transform_to_pose_vec(T_ctx_tgt.flatten(0, 1))  # (B*N, 6)
+            static = static_pair_share(static_vec, moving_vec)
+            loss = loss._replace(
+                total=loss.total + self.static_pair_weight * static, static_pair=static
+            )
         return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
 
     def network_inputs(

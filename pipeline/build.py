@@ -63,6 +63,7 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
         detach_depth_for_pose=pose.detach_depth,
         ssim_weight=loss.ssim_weight,
         smoothness_weight=loss.smoothness_weight,
+        static_pair_weight=loss.static_pair_weight,
         automask=loss.automask,
         min_over_sources=loss.min_over_sources,
         padding_mode=loss.padding_mode,

@@ -63,6 +63,11 @@ class LossConfig:
     automask: bool = True  # identity-reprojection auto-mask (paper eq. 2)
     min_over_sources: bool = True  # per-pixel minimum over sources (paper eq. 3)
     padding_mode: Literal["border", "zeros"] = "border"  # warp padding (monodepth2: border)
+    # Weight of the static-pair term (models.losses.static_pair_share): the motion predicted
+    # for a target paired with itself, whose truth is the identity, so that the pose net
+    # cannot answer from the first image alone; 0: off, as trained before the fourteenth
+    # session.
+    static_pair_weight: float = 0.0
 
 
 @dataclass(**_FROZEN)
@@ -406,6 +411,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         problems.append("augment.mirror_probability must be in [0, 1]")
     if not 0.0 <= cfg.augment.reversal_probability <= 1.0:
         problems.append("augment.reversal_probability must be in [0, 1]")
+    if cfg.loss.static_pair_weight < 0:
+        problems.append("loss.static_pair_weight must be >= 0")
     if not 0.0 <= cfg.augment.retarget_probability <= 1.0:
         problems.append("augment.retarget_probability must be in [0, 1]")
     for name in ("batch_size", "epochs"):

@@ -129,7 +129,7 @@ def train_step(
     if grad_clip_norm > 0:
         torch.nn.utils.clip_grads_with_norm_(sfm.parameters(), grad_clip_norm, grad_norm)
     optimizer.step()
-    terms = out.loss._asdict()
+    terms = {name: value for name, value in out.loss._asdict().items() if value is not None}
     terms["loss"] = terms.pop("total")
     terms["grad_norm"] = grad_norm
     terms.update({f"grad_norm_{name}": norm for name, norm in norms.items()})

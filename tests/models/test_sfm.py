@@ -266,6 +266,30 @@ def test_retargeting_decides_pair_order_and_inversion_per_sample() -> None:
     torch.testing.assert_close(out.depth[:1], moved.depth, rtol=1e-5, atol=0)
 
 
+def test_static_pair_term_adds_the_weighted_share_of_each_target_paired_with_itself() -> None:
+    """Training: the objective plus the weighted static-pair share of (I_t, I_t), drawn after
+    everything else, so the rest of the forward is untouched; eval: nothing added."""
+    H, W, B = 32, 48, 2
+    tgt, ctx, K = torch.rand(B, 3, H, W), torch.rand(B, 2, 3, H, W), make_K(H, W, B)
+    weighted = build_sfm_model(small_config("loss.static_pair_weight=0.5"))
+    plain = build_sfm_model(small_config())
+    plain.load_state_dict(weighted.state_dict())
+    with torch.no_grad():
+        out = weighted.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+        expected = plain.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+        assert expected.loss.static_pair is None
+        static = out.loss.static_pair
+        assert static is not None and float(static) > 0
+        torch.testing.assert_close(out.T_ctx_tgt, expected.T_ctx_tgt, rtol=0, atol=0)
+        torch.testing.assert_close(out.loss.photometric, expected.loss.photometric, rtol=0, atol=0)
+        torch.testing.assert_close(
+            out.loss.total, expected.loss.total + 0.5 * static, rtol=1e-6, atol=0
+        )
+        assert weighted.eval()(tgt, ctx, K).loss.static_pair is None
+    with pytest.raises(ValueError, match=r"loss\.static_pair_weight must be >= 0"):
+        small_config("loss.static_pair_weight=-1")
+
+
 def test_mirroring_trains_on_the_flipped_sample_and_never_acts_in_eval() -> None:
     """With probability 1 a training forward is exactly the plain forward of the flipped
     sample (images and cx mirrored), given the same random stream after the mirror's draw."""
