@@ -43,6 +43,11 @@ earliest frame becomes the target, so its contexts lie one and two frames ahead,
 image of a pose pair then comes with a step of one frame in one pair and of two in the other.
 Only the second frame tells which, as in the supervised probe that learned to measure the motion
 once half its pairs were two frames apart (BENCHMARKS.md "learning", thirteenth session).
+
+``rotation_pairs`` makes pose-net pairs whose motion is known without any label: a frame and
+the same frame seen by the camera turned by a random yaw. A pure rotation moves every pixel by
+a homography, whatever the depth, so the second frame is exact (up to resampling) and the turn
+between the two can only be found by comparing them.
 """
 
 from __future__ import annotations
@@ -52,7 +57,7 @@ from typing import NamedTuple
 
 import torch
 
-from models.geometry import flip_intrinsics
+from models.geometry import flip_intrinsics, invert_transform, pose_vec_to_transform, warp_image
 
 # The patch loop stops after this many draws even if a mask has not reached its coverage.
 # With the paper's ranges a mask needs ~4-10 patches; the cap only guards against
@@ -432,4 +437,73 @@ def retarget_to_first_frame(
         torch.where(draw[:, None, None, None, None], moved_ctx, rgb_ctx),
         torch.where(draw[:, None], moved, original),  # (B, N)
         draw,
+    )
+
+
+class RotationPairs(NamedTuple):
+    """Frames and their copies seen by a camera turned by a random yaw (``rotation_pairs``)."""
+
+    first: torch.Tensor  # (B, C, H, W) the frames, band filled
+    second: torch.Tensor  # (B, C, H, W) the turned views, band filled
+    T_second_first: torch.Tensor  # (B, 4, 4) the pure rotation
+    band: torch.Tensor  # (B, 1, H, W) bool, pixels filled in both (outside some turned view)
+
+
+def rotation_pairs(
+    images: torch.Tensor,
+    K: torch.Tensor,
+    max_yaw: float,
+    *,
+    extra: torch.Tensor | None = None,
+    generator: torch.Generator | None = None,
+) -> tuple[RotationPairs, torch.Tensor | None]:
+    """Pair every frame with its view from the same camera turned by a yaw in [-max, max].
+
+    The turned view samples the frame through the rotation's homography (``warp_image`` with
+    any depth: a rotation has no parallax). Where it would look outside the frame, which
+    side and how wide tells the turn without comparing anything, so the pixels that leave the
+    frame for the largest turn either way are filled with 0.5 in both images, the same pixels
+    whatever yaw was drawn.
+
+    Args:
+        images: (B, C, H, W) frames in [0, 1].
+        K: (B, 3, 3) intrinsics at this resolution.
+        max_yaw: radians, > 0.
+        extra: (B, C', H, W) maps of the same frames to turn alike (the depth stream's
+            disparities), band filled with each map's mean; or None.
+
+    Returns:
+        ``RotationPairs`` and the turned ``extra`` (first, second stacked on dim 1: (B, 2, C',
+        H, W)) or None.
+    """
+    if not max_yaw > 0:
+        raise ValueError(f"max_yaw must be > 0, got {max_yaw}")
+    B, _, H, W = images.shape
+    device, dtype = images.device, images.dtype
+    yaw = (2 * torch.rand(B, generator=generator, device=device) - 1) * max_yaw  # (B,)
+
+    def turn(angle: torch.Tensor) -> torch.Tensor:  # (B,) -> (B, 4, 4) T_second_first
+        vec = torch.zeros(B, 6, device=device, dtype=dtype)
+        vec[:, 4] = angle
+        return pose_vec_to_transform(vec)
+
+    ones = torch.ones(B, 1, H, W, device=device, dtype=dtype)
+    band = torch.zeros(B, 1, H, W, dtype=torch.bool, device=device)
+    for sign in (-1.0, 1.0):
+        widest = torch.full((B,), sign * max_yaw, device=device, dtype=dtype)
+        _, valid = warp_image(ones, ones, invert_transform(turn(widest)), K)
+        band |= ~valid
+    T_second_first = turn(yaw)
+
+    def turned(x: torch.Tensor) -> torch.Tensor:
+        return warp_image(x, ones, invert_transform(T_second_first), K)[0]
+
+    pairs = RotationPairs(
+        images.masked_fill(band, 0.5), turned(images).masked_fill(band, 0.5), T_second_first, band
+    )
+    if extra is None:
+        return pairs, None
+    fill = extra.mean(dim=(2, 3), keepdim=True).expand_as(extra)
+    return pairs, torch.stack(
+        [torch.where(band, fill, extra), torch.where(band, fill, turned(extra))], dim=1
     )

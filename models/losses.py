@@ -316,6 +316,14 @@ def static_pair_share(static_vec: torch.Tensor, moving_vec: torch.Tensor) -> tor
     return shares[0] + shares[1]
 
 
+def rotation_pair_error(predicted_vec: torch.Tensor, true_vec: torch.Tensor) -> torch.Tensor:
+    """Mean absolute error (radians) of the rotation part of (B, 6) pose vectors
+    ``[tx, ty, tz, rx, ry, rz]``: the turn of a ``models.augment.rotation_pairs`` pair is
+    known by construction; its translation (none) is left alone, so the term cannot pull the
+    step length, and with it the depth scale, anywhere."""
+    return (predicted_vec[:, 3:] - true_vec[:, 3:]).abs().mean()
+
+
 def average_where(errors: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
     """(B, N, H, W) per-source errors with the (B,) bool ``samples`` replaced by their mean
     over the N sources in every source's place, so that the minimum over sources (and the
@@ -333,6 +341,8 @@ class LossTerms(NamedTuple):
     automask_fraction: torch.Tensor  # share of pixels where a warped source won (scale 0)
     # static-pair term before its weight (models.sfm: SfMModel static_pair_weight), or None
     static_pair: torch.Tensor | None = None
+    # rotation-pair term before its weight (SfMModel rotation_pair_weight), or None
+    rotation_pair: torch.Tensor | None = None
 
 
 def multiscale_loss(

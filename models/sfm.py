@@ -22,6 +22,7 @@ False trains both through the depth tower too. The choice is to be settled by th
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -38,6 +39,7 @@ from models.augment import (
     retargeted_offsets,
     reversal_permutation,
     reverse_samples,
+    rotation_pairs,
 )
 from models.depth_net import DispMapping, DispNet, disp_to_inv_depth, normalize_image
 from models.geometry import (
@@ -47,7 +49,7 @@ from models.geometry import (
     transform_to_pose_vec,
     warp_image,
 )
-from models.losses import LossTerms, multiscale_loss, static_pair_share
+from models.losses import LossTerms, multiscale_loss, rotation_pair_error, static_pair_share
 from models.pose_net import DepthInput, PoseNet, depth_stream_input
 
 
@@ -89,6 +91,10 @@ class SfMModel(nn.Module):
         static_pair_weight: weight of the static-pair term in training
             (``models.losses.static_pair_share``: the motion the pose net predicts for each
             target paired with itself, whose truth is the identity); 0 computes nothing.
+        rotation_pair_weight: weight of the rotation-pair term in training
+            (``models.augment.rotation_pairs``: each target paired with its view from the
+            camera turned by a random yaw up to ``rotation_pair_max_deg``, the predicted turn
+            against the drawn one, ``models.losses.rotation_pair_error``); 0 computes nothing.
     """
 
     def __init__(
@@ -114,6 +120,8 @@ class SfMModel(nn.Module):
         reversal_probability: float = 0.0,
         retarget_probability: float = 0.0,
         static_pair_weight: float = 0.0,
+        rotation_pair_weight: float = 0.0,
+        rotation_pair_max_deg: float = 3.0,
     ) -> None:
         super().__init__()
         if any(offset == 0 for offset in context_offsets):
@@ -150,6 +158,13 @@ class SfMModel(nn.Module):
         if static_pair_weight < 0:
             raise ValueError(f"static_pair_weight must be >= 0, got {static_pair_weight}")
         self.static_pair_weight = static_pair_weight
+        if rotation_pair_weight < 0 or not rotation_pair_max_deg > 0:
+            raise ValueError(
+                f"rotation_pair_weight must be >= 0 and rotation_pair_max_deg > 0, got "
+                f"{rotation_pair_weight} and {rotation_pair_max_deg}"
+            )
+        self.rotation_pair_weight = rotation_pair_weight
+        self.rotation_pair_max_yaw = math.radians(rotation_pair_max_deg)
 
     def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
         """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
@@ -306,7 +321,33 @@ class SfMModel(nn.Module):
             loss = loss._replace(
                 total=loss.total + self.static_pair_weight * static, static_pair=static
             )
+        if self.training and self.rotation_pair_weight > 0:
+            error = self.rotation_pair_loss(net_tgt, disps[0], K, generator)
+            loss = loss._replace(
+                total=loss.total + self.rotation_pair_weight * error, rotation_pair=error
+            )
         return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
+
+    def rotation_pair_loss(
+        self,
+        rgb: torch.Tensor,
+        disp: torch.Tensor,
+        K: torch.Tensor,
+        generator: torch.Generator | None,
+    ) -> torch.Tensor:
+        """``rotation_pair_error`` of the pose net on frames (B, 3, H, W) (network inputs)
+        paired with their views from the camera turned by a random yaw; ``disp``: their
+        (B, 1, H, W) scale-0 disparity, turned alike for the depth tower."""
+        pairs, disps = rotation_pairs(
+            rgb,
+            K,
+            self.rotation_pair_max_yaw,
+            extra=disp if self.pose_net.two_stream else None,
+            generator=generator,
+        )
+        first_disp, second_disp = (None, None) if disps is None else disps.unbind(dim=1)
+        predicted = self._pose_vec(pairs.first, pairs.second, first_disp, second_disp, generator)
+        return rotation_pair_error(predicted, transform_to_pose_vec(pairs.T_second_first))
 
     def network_inputs(
         self, rgb_tgt: torch.Tensor, rgb_ctx: torch.Tensor, generator: torch.Generator | None

@@ -64,6 +64,8 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
         ssim_weight=loss.ssim_weight,
         smoothness_weight=loss.smoothness_weight,
         static_pair_weight=loss.static_pair_weight,
+        rotation_pair_weight=loss.rotation_pair_weight,
+        rotation_pair_max_deg=loss.rotation_pair_max_deg,
         automask=loss.automask,
         min_over_sources=loss.min_over_sources,
         padding_mode=loss.padding_mode,

@@ -68,6 +68,12 @@ class LossConfig:
     # cannot answer from the first image alone; 0: off, as trained before the fourteenth
     # session.
     static_pair_weight: float = 0.0
+    # Weight of the rotation-pair term: each target paired with its view from the camera
+    # turned by a random yaw up to rotation_pair_max_deg (a homography: exact at any depth),
+    # the predicted turn against the drawn one (models.augment.rotation_pairs,
+    # models.losses.rotation_pair_error); 0: off, as trained before the fourteenth session.
+    rotation_pair_weight: float = 0.0
+    rotation_pair_max_deg: float = 3.0
 
 
 @dataclass(**_FROZEN)
@@ -413,6 +419,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         problems.append("augment.reversal_probability must be in [0, 1]")
     if cfg.loss.static_pair_weight < 0:
         problems.append("loss.static_pair_weight must be >= 0")
+    if cfg.loss.rotation_pair_weight < 0 or not cfg.loss.rotation_pair_max_deg > 0:
+        problems.append("loss.rotation_pair_weight must be >= 0, rotation_pair_max_deg > 0")
     if not 0.0 <= cfg.augment.retarget_probability <= 1.0:
         problems.append("augment.retarget_probability must be in [0, 1]")
     for name in ("batch_size", "epochs"):

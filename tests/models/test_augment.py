@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -20,8 +22,10 @@ from models.augment import (
     retarget_to_first_frame,
     reversal_permutation,
     reverse_samples,
+    rotation_pairs,
     sample_patch_masks,
 )
+from models.geometry import transform_to_pose_vec
 
 PAPER_PATCHES = NoisePatchSpec(
     coverage=(0.2, 0.4), side_px=(80, 100), reference_size=320, probability=1.0
@@ -259,3 +263,29 @@ def test_same_noise_puts_identical_patches_on_both_frames() -> None:
         units.append(((new - low) / (high - low))[hidden])
     assert float(units[0].min()) >= 0.0 and float(units[0].max()) <= 1.0
     torch.testing.assert_close(units[0], units[1])
+
+
+def test_rotation_pairs_turn_the_camera_by_the_drawn_yaw_and_hide_the_tell_tale_band() -> None:
+    H = W = 96
+    K = torch.tensor([[[60.0, 0, 47.5], [0, 60.0, 47.5], [0, 0, 1]]]).expand(4, 3, 3)
+    v, u = torch.meshgrid(torch.arange(H).float(), torch.arange(W).float(), indexing="ij")
+    dot = torch.exp(-((u - 30) ** 2 + (v - 40) ** 2) / 6).expand(4, 3, H, W)  # a bright dot
+    pairs, turned = rotation_pairs(
+        dot, K, math.radians(4.0), extra=dot[:, :1], generator=torch.Generator().manual_seed(0)
+    )
+    yaw = transform_to_pose_vec(pairs.T_second_first)
+    assert yaw[:, [0, 1, 2, 3, 5]].abs().max() < 1e-6  # a pure yaw, no translation
+    assert yaw[:, 4].abs().max() <= math.radians(4.0) and yaw[:, 4].std() > 0
+    # The dot sits where the turned camera sees the dot's ray: K R K^-1 p.
+    seen = pairs.second[:, 0] * ~pairs.band[:, 0]
+    centre_u = (seen * u).sum(dim=(1, 2)) / seen.sum(dim=(1, 2))
+    ray = torch.linalg.inv(K[0]) @ torch.tensor([30.0, 40.0, 1.0])
+    for i in range(4):
+        expected = K[0] @ pairs.T_second_first[i, :3, :3] @ ray
+        assert abs(float(centre_u[i]) - float(expected[0] / expected[2])) < 0.1
+    # The band: the same pixels for every drawn yaw, filled alike in both images.
+    assert pairs.band.any() and (pairs.band == pairs.band[:1]).all()
+    assert (pairs.first[pairs.band.expand_as(pairs.first)] == 0.5).all()
+    assert (pairs.second[pairs.band.expand_as(pairs.second)] == 0.5).all()
+    assert turned is not None and turned.shape == (4, 2, 1, H, W)
+    torch.testing.assert_close(turned[:, 1, 0] * ~pairs.band[:, 0], seen, atol=1e-6, rtol=0)

@@ -19,6 +19,7 @@ from models.losses import (
     multiscale_loss,
     per_source_photometric_errors,
     photometric_error,
+    rotation_pair_error,
     ssim,
     ssim_dissimilarity,
     static_pair_share,
@@ -284,3 +285,12 @@ def test_static_pair_share_is_scale_free_and_pushes_only_the_static_pairs() -> N
     static, true = moving.clone().requires_grad_(True), moving.clone().requires_grad_(True)
     static_pair_share(static, true).backward()
     assert static.grad is not None and static.grad.abs().sum() > 0 and true.grad is None
+
+
+def test_rotation_pair_error_scores_the_rotation_only() -> None:
+    true = torch.tensor([[0.0, 0, 0, 0, 0.02, 0], [0.0, 0, 0, 0, -0.01, 0]])
+    predicted = true.clone()
+    predicted[:, :3] = torch.tensor([0.3, -0.1, 0.5])  # any step: not scored
+    assert float(rotation_pair_error(predicted, true)) == 0.0
+    predicted[0, 4] += 0.06
+    torch.testing.assert_close(rotation_pair_error(predicted, true), torch.tensor(0.01))

@@ -290,6 +290,34 @@ def test_static_pair_term_adds_the_weighted_share_of_each_target_paired_with_its
         small_config("loss.static_pair_weight=-1")
 
 
+@pytest.mark.parametrize("two_stream", [True, False])
+def test_rotation_pair_term_scores_the_turn_of_each_target_and_its_turned_view(
+    two_stream: bool,
+) -> None:
+    H, W, B = 32, 48, 2
+    tgt, ctx, K = torch.rand(B, 3, H, W), torch.rand(B, 2, 3, H, W), make_K(H, W, B)
+    stream = f"pose_net.two_stream={str(two_stream).lower()}"
+    weighted = build_sfm_model(small_config("loss.rotation_pair_weight=2.0", stream))
+    plain = build_sfm_model(small_config(stream))
+    plain.load_state_dict(weighted.state_dict())
+    with torch.no_grad():
+        out = weighted.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+        expected = plain.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+        error = out.loss.rotation_pair
+        assert error is not None and float(error) > 0 and expected.loss.rotation_pair is None
+        torch.testing.assert_close(out.T_ctx_tgt, expected.T_ctx_tgt, rtol=0, atol=0)
+        torch.testing.assert_close(
+            out.loss.total, expected.loss.total + 2.0 * error, rtol=1e-6, atol=0
+        )
+        assert weighted.eval()(tgt, ctx, K).loss.rotation_pair is None
+    # Its gradient reaches the pose net.
+    weighted.train().zero_grad()
+    weighted(tgt, ctx, K, generator=torch.Generator().manual_seed(0)).loss.rotation_pair.backward()
+    assert any(
+        p.grad is not None and p.grad.abs().sum() > 0 for p in weighted.pose_net.parameters()
+    )
+
+
 def test_mirroring_trains_on_the_flipped_sample_and_never_acts_in_eval() -> None:
     """With probability 1 a training forward is exactly the plain forward of the flipped
     sample (images and cx mirrored), given the same random stream after the mirror's draw."""
