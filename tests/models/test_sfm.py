@@ -39,7 +39,9 @@ def test_sfm_output_shapes(two_stream: bool, height: int, width: int) -> None:
     assert out.depth.shape == (1, 1, height, width)
     assert out.T_ctx_tgt.shape == (1, 2, 4, 4)
     assert out.warped.shape == (1, 2, 3, height, width)
-    for term in out.loss:
+    # The optional training terms (static and rotation pairs) are off: None.
+    assert out.loss.static_pair is None and out.loss.rotation_pair is None
+    for term in (t for t in out.loss if t is not None):
         assert term.shape == () and torch.isfinite(term)
 
 
