@@ -163,9 +163,10 @@ def predict_sequence(
                 statics.append(
                     model.predict_static_pose(firsts, disp_firsts, mirror_average=mirror_average)
                 )
-        if stride_pairs and len(known) - max(new, 2) > 0:
+        if stride_pairs:
             skip_pairs = _pairs_into(known, pose_disp, new, 2)
-            skips.append(model.predict_pose(*skip_pairs, mirror_average=mirror_average))
+            if len(skip_pairs[0]):
+                skips.append(model.predict_pose(*skip_pairs, mirror_average=mirror_average))
         tail_images = known[-2:]
         tail_disp = None if known_disp is None else known_disp[-2:]
         done += len(images)
