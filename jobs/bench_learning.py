@@ -22,8 +22,9 @@ job's "best", chosen without labels); the ablation (the paper's Table 4: two-str
 pose nets, each with and without the noise-patch augmentation, train and test side by side)
 ``--arm-steps`` for every arm alike (0 leaves it out); ``--sweep-steps`` runs the paper's
 augmentation sweep (coverage 10-80 %, patch sizes) on that, reduced, budget (0: no sweep).
-Every run halves its learning rates at 40 % and 80 % of its budget (``schedule_overrides``),
-the shape of the paper's schedule, which the preset's epoch-wise steps would not reach.
+Every run multiplies its learning rates by ``optim.lr_gamma`` at 40 % and 80 % of its budget
+(``schedule_overrides``): halved at the `cpu` preset's 0.5, the shape of the paper's schedule,
+which the preset's epoch-wise steps would not reach; constant with ``--set optim.lr_gamma=1``.
 
 Baselines, scored by the same code: zero motion; a constant straight-ahead step (strong under
 the per-snippet scale alignment of snippet ATE); a constant depth (median scaled). Beside the
@@ -161,6 +162,14 @@ def schedule_overrides(steps: int, shards: Path, overrides: list[str]) -> list[s
     batch_size = load_config("cpu", overrides=overrides).optim.batch_size
     per_epoch = epoch_steps(shards, workers=WORKERS, batch_size=batch_size)
     return [f"optim.lr_step_epochs={LR_STEP_SHARE * steps / per_epoch!r}"]
+
+
+def lr_schedule_text(gamma: float) -> str:
+    """The learning-rate schedule ``schedule_overrides`` gives a run, in words."""
+    if gamma == 1:  # `--set optim.lr_gamma=1`: the steps change nothing
+        return "constant"
+    steps = " and ".join(f"{share * 100:.0f} %" for share in (LR_STEP_SHARE, 2 * LR_STEP_SHARE))
+    return ("halved" if gamma == 0.5 else f"times {gamma:g}") + f" at {steps} of each run"
 
 
 def epoch_steps(shards: Path, *, workers: int, batch_size: int) -> int:
@@ -589,9 +598,9 @@ def benchmark_learning(
         + (f", ablation arms {arm_steps} steps each" if ablation else ", no ablation")
         + (f", sweep arms {sweep_steps} steps each" if swept else "")
         + (f" (arms at seed {seeds[0]})" if len(seeds) > 1 and (ablation or swept) else "")
-        + f"; `cpu` preset (lr {optim.lr_depth:g} depth / {optim.lr_pose:g} pose halved at "
-        "40 % and 80 % of each run, smoothness 1e-3, GroupNorm in the depth net and the pose "
-        "towers, "
+        + f"; `cpu` preset (lr {optim.lr_depth:g} depth / {optim.lr_pose:g} pose "
+        + lr_schedule_text(optim.lr_gamma)
+        + ", smoothness 1e-3, GroupNorm in the depth net and the pose towers, "
         f"whole-sample mirror p = 0.5, weight average decay {optim.weight_average_decay:g}"
         + "".join(f", {o}" for o in (overrides if len(seeds) > 1 else common))
         + f"), {size.train_worlds} "

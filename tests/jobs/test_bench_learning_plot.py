@@ -18,6 +18,7 @@ from jobs.bench_learning import (
     _seeds_verdict,
     benchmark_learning,
     config_mismatches,
+    lr_schedule_text,
     plot_curves,
 )
 from jobs.benchmark import main_run_entry, main_run_map, seed_list
@@ -88,6 +89,13 @@ def test_seeds_verdict_counts_per_metric_the_seeds_that_beat_straight_ahead() ->
 def test_mean_metrics_keeps_only_metrics_every_run_has() -> None:
     mean = _mean_metrics([{"ate5_mean": 0.02, "frames": 10.0}, {"ate5_mean": 0.04}])
     assert mean == {"ate5_mean": pytest.approx(0.03)}
+
+
+def test_the_stated_schedule_follows_the_configured_rate_factor() -> None:
+    # The budget line must not claim a halving that `--set optim.lr_gamma=1` switched off.
+    assert lr_schedule_text(0.5) == "halved at 40 % and 80 % of each run"
+    assert lr_schedule_text(1.0) == "constant"
+    assert lr_schedule_text(0.1) == "times 0.1 at 40 % and 80 % of each run"
 
 
 def test_an_arm_that_is_the_main_run_is_plotted_once() -> None:
