@@ -54,16 +54,26 @@ DOM_HEIGHT = 5000  # px: tall enough that every chart card of a run is in view
 MIN_COLOURS = 200  # a rendered page with charts or a picture; a blank or error page has few
 
 
-def _wait_for_http(url: str, timeout_s: float) -> None:
+def _wait_for_http(url: str, timeout_s: float, server: subprocess.Popen, log: Path) -> None:
+    """Until ``url`` answers 200; fails at once if ``server`` exits first, and either way with
+    the tail of its ``log``, so a failure tells a crashed server from a slow one."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        if server.poll() is not None:
+            raise AssertionError(
+                f"the dashboard exited with {server.returncode} before answering {url}:\n"
+                + log.read_text()[-3000:]
+            )
         try:
             with urllib.request.urlopen(url, timeout=2) as response:
                 if response.status == 200:
                     return
         except OSError:
             time.sleep(0.5)
-    raise AssertionError(f"the dashboard at {url} did not answer within {timeout_s} s")
+    raise AssertionError(
+        f"the dashboard at {url} did not answer within {timeout_s} s; its log ends:\n"
+        + log.read_text()[-3000:]
+    )
 
 
 def _chromium(
@@ -123,13 +133,15 @@ def test_the_dashboard_shows_the_demo_runs_charts_and_images(tmp_path: Path) -> 
     assert command[1:3] == ["ui", "--backend-store-uri"] and uri in command, command
     port = free_port()
     command[command.index("--port") + 1] = str(port)
-    log = (tmp_path / "dashboard.log").open("w")
+    log_path = tmp_path / "dashboard.log"
+    log = log_path.open("w")
     server = subprocess.Popen(command, stdout=log, stderr=log, start_new_session=True)
     shots = Path(os.environ.get("TWOSTREAM_SCREENSHOTS", tmp_path / "shots"))
     shots.mkdir(parents=True, exist_ok=True)
     try:
         base = f"http://127.0.0.1:{port}"
-        _wait_for_http(base + "/health", 240)  # web workers start slowly on a busy machine
+        # Web workers start slowly on a busy machine.
+        _wait_for_http(base + "/health", 240, server, log_path)
         client = MlflowClient(uri)
         pretrain = _run_of(client, "pretrain-d1m")
         finetune = _run_of(client, "finetune-kitti")
