@@ -121,12 +121,21 @@ def start(
     while time.monotonic() < deadline:
         if process.poll() is not None:
             (state_dir / f"{name}.json").unlink(missing_ok=True)
-            raise RuntimeError(f"{name} exited with {process.returncode}; see {log_path}")
+            raise RuntimeError(
+                f"{name} exited with {process.returncode}; see {log_path}" + _tail(log_path)
+            )
         if healthy(state):
             return state
         time.sleep(POLL_S)
     stop(state_dir, name, marker=marker, group=group)
-    raise RuntimeError(f"{name} not healthy after {timeout_s:.0f} s; see {log_path}")
+    raise RuntimeError(
+        f"{name} not healthy after {timeout_s:.0f} s; see {log_path}" + _tail(log_path)
+    )
+
+
+def _tail(log_path: Path, chars: int = 3000) -> str:
+    """The end of a server's log, for an error read where the log is gone (CI, temp dirs)."""
+    return ", which ends:\n" + log_path.read_text(errors="replace")[-chars:]
 
 
 def stop(state_dir: Path, name: str, *, marker: Sequence[str], group: bool = False) -> bool:

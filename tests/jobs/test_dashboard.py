@@ -17,11 +17,8 @@ from __future__ import annotations
 import os
 import shlex
 import shutil
-import signal
 import subprocess
 import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +26,8 @@ import pytest
 from helpers import free_port
 from mlflow.tracking import MlflowClient
 from PIL import Image
+
+from infra.local import service
 
 # The quick demo plus several page loads, each given more time on a busy machine: past the
 # suite's 600 s default when the machine is loaded (seen once beside a benchmark run).
@@ -52,28 +51,6 @@ CHROMIUM_FLAGS = [
 PAGE_WAIT_MS = 20_000  # virtual time for the single-page app to fetch and render
 DOM_HEIGHT = 5000  # px: tall enough that every chart card of a run is in view
 MIN_COLOURS = 200  # a rendered page with charts or a picture; a blank or error page has few
-
-
-def _wait_for_http(url: str, timeout_s: float, server: subprocess.Popen, log: Path) -> None:
-    """Until ``url`` answers 200; fails at once if ``server`` exits first, and either way with
-    the tail of its ``log``, so a failure tells a crashed server from a slow one."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if server.poll() is not None:
-            raise AssertionError(
-                f"the dashboard exited with {server.returncode} before answering {url}:\n"
-                + log.read_text()[-3000:]
-            )
-        try:
-            with urllib.request.urlopen(url, timeout=2) as response:
-                if response.status == 200:
-                    return
-        except OSError:
-            time.sleep(0.5)
-    raise AssertionError(
-        f"the dashboard at {url} did not answer within {timeout_s} s; its log ends:\n"
-        + log.read_text()[-3000:]
-    )
 
 
 def _chromium(
@@ -133,15 +110,15 @@ def test_the_dashboard_shows_the_demo_runs_charts_and_images(tmp_path: Path) -> 
     assert command[1:3] == ["ui", "--backend-store-uri"] and uri in command, command
     port = free_port()
     command[command.index("--port") + 1] = str(port)
-    log_path = tmp_path / "dashboard.log"
-    log = log_path.open("w")
-    server = subprocess.Popen(command, stdout=log, stderr=log, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    services = tmp_path / "services"
+    # Web workers start slowly on a busy machine; a UI that exits fails at once, with its log.
+    service.start(services, "dashboard", command, marker=["mlflow", "ui"], info={},
+                  healthy=lambda _: service.http_ok(base + "/health"), timeout_s=240,
+                  group=True)  # fmt: skip
     shots = Path(os.environ.get("TWOSTREAM_SCREENSHOTS", tmp_path / "shots"))
     shots.mkdir(parents=True, exist_ok=True)
     try:
-        base = f"http://127.0.0.1:{port}"
-        # Web workers start slowly on a busy machine.
-        _wait_for_http(base + "/health", 240, server, log_path)
         client = MlflowClient(uri)
         pretrain = _run_of(client, "pretrain-d1m")
         finetune = _run_of(client, "finetune-kitti")
@@ -183,11 +160,5 @@ def test_the_dashboard_shows_the_demo_runs_charts_and_images(tmp_path: Path) -> 
             _chromium(profile, f"{base}/{fragment}", f"--screenshot={picture}", wait_ms=wait_ms)
             pixels = np.asarray(Image.open(picture).convert("RGB")).reshape(-1, 3)
             assert len(np.unique(pixels, axis=0)) > MIN_COLOURS, f"{name}: blank screenshot"
-    finally:
-        os.killpg(server.pid, signal.SIGTERM)  # the UI and the job workers it spawned
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(server.pid, signal.SIGKILL)
-            server.wait()
-        log.close()
+    finally:  # the UI and the job workers it spawned
+        service.stop(services, "dashboard", marker=["mlflow", "ui"], group=True)
