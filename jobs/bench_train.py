@@ -1,22 +1,28 @@
 """Distributed training throughput at the ``cpu`` preset, side by side in one run.
 
 On the same shards (synthetic fleet sessions at 320x320, decoded and resized to 128x128 by
-the loader), with one torch thread per training process:
+the loader), with one torch thread per training process, each rank taking the preset's batch
+of 4 (weak scaling: 2 workers train 8 samples per step):
 
-- a plain single-process loop (``train_step`` fed by the shard loader, no Ray, no DDP);
-- ``pipeline.train_loop.fit`` with 1 Ray Train worker, and with 2 (gloo DDP), each rank
-  taking the preset's batch of 4 (weak scaling: 2 workers train 8 samples per step);
-- the 2-process runs again with ``optim.grad_allreduce=bf16`` (half the all-reduce bytes).
+- without Ray, two gloo processes interleave, block by block, the plain single-process loop
+  (rank 0 alone), two independent loops at once, and DDP: what sharing the machine costs and
+  what the all-reduce adds on top, fp32 and ``optim.grad_allreduce=bf16``;
+- in rounds, the plain loop then ``pipeline.train_loop.fit`` with 1 Ray Train worker and with
+  2 (gloo DDP, fp32 and bf16), one more plain loop at the end: each round's Ray runs are read
+  against the plain loops around them.
 
-Step times include waiting for data. The Ray numbers come from what rank 0 logs to mlflow
-(``step_time_s`` per log window, a real sqlite store in a temp folder), the first windows
-dropped as warm-up. Targets (issue 5): 2 workers >= 1.6x the samples/s of 1; the share of the
-2-worker step lost to DDP/Ray overhead against the plain loop < 10 %; the loader alone >= 3x
-the samples/s training consumes.
+This machine's speed drifts by up to 2x within a minute (another tenant of the host, not
+this process), so runs measured one after the other compare noise; interleaving makes the
+drift slow every compared mode alike. Step times include waiting for data. The Ray numbers
+come from what rank 0 logs to mlflow (``step_time_s`` per log window, a real sqlite store in
+a temp folder), the first windows dropped as warm-up. Targets (issue 5): 2 workers >= 1.6x
+the samples/s of 1; the share of the 2-worker step lost to DDP/Ray overhead against the plain
+loop < 10 %; the loader alone >= 3x the samples/s training consumes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import statistics
@@ -99,14 +105,20 @@ def plain_loop_step_s(urls: list[str], cfg: TrainConfig, steps: int) -> float:
         torch.set_num_threads(threads)
 
 
-def _plain_process(urls: list[str], cfg_dict: dict, steps: int, results) -> None:
-    tune_cpu_runtime()
-    results.put(plain_loop_step_s(urls, config_from_dict(cfg_dict), steps))
+INTERLEAVED_MODES = ("solo", "pair", "ddp")
 
 
-def _plain_ddp_process(
-    rank: int, urls: list[str], cfg_dict: dict, steps: int, port: int, results
+def _interleaved_process(
+    rank: int, urls: list[str], cfg_dict: dict, rounds: int, block: int, port: int, results
 ) -> None:
+    """One of two gloo ranks cycling through ``INTERLEAVED_MODES`` in blocks of ``block`` steps.
+
+    ``solo``: rank 0 steps alone while rank 1 waits at a barrier (the plain single-process
+    loop); ``pair``: both step without communicating (two independent loops sharing the
+    machine); ``ddp``: both step with DDP's gradient all-reduce. Every step is the real
+    ``train_step`` through the same DDP wrapper (``no_sync`` for the first two), fed by the
+    rank's own loader process, so the modes differ only in who runs and what is exchanged.
+    """
     tune_cpu_runtime()
     torch.set_num_threads(1)
     cfg = config_from_dict(cfg_dict)
@@ -119,42 +131,66 @@ def _plain_ddp_process(
         ddp = torch.nn.parallel.DistributedDataParallel(model, **DDP_OPTIONS)
         set_grad_allreduce(ddp, cfg.optim.grad_allreduce)
         generator = torch.Generator().manual_seed(rank)
-        loader = _loader(urls, cfg, steps, rank=rank, world=2)
-        results.put((rank, _median_step_s(ddp, optimizer, loader, generator)))
+        steps = WARMUP_WINDOWS * LOG_EVERY + rounds * len(INTERLEAVED_MODES) * block
+        batches = iter(_loader(urls, cfg, steps, rank=rank, world=2))
+
+        def timed_step(mode: str) -> float:
+            started = time.perf_counter()
+            batch = next(batches)  # waiting for data counts, as in training
+            with contextlib.nullcontext() if mode == "ddp" else ddp.no_sync():
+                train_step(ddp, optimizer, batch, generator=generator)
+            return time.perf_counter() - started
+
+        for _ in range(WARMUP_WINDOWS * LOG_EVERY):
+            timed_step("ddp")
+        times: dict[str, list[float]] = {mode: [] for mode in INTERLEAVED_MODES}
+        idle_cpu_s, idle_wall_s = 0.0, 0.0
+        for _ in range(rounds):
+            for mode in INTERLEAVED_MODES:
+                torch.distributed.barrier()
+                if mode == "solo" and rank == 1:
+                    # Waiting must leave the machine to rank 0, as a single process has it.
+                    cpu, wall = time.process_time(), time.perf_counter()
+                    torch.distributed.barrier()
+                    idle_cpu_s += time.process_time() - cpu
+                    idle_wall_s += time.perf_counter() - wall
+                    continue
+                times[mode] += [timed_step(mode) for _ in range(block)]
+                if mode == "solo":
+                    torch.distributed.barrier()
+        medians = {mode: statistics.median(values) for mode, values in times.items() if values}
+        results.put((rank, medians, idle_cpu_s / idle_wall_s if idle_wall_s else 0.0))
     finally:
         torch.distributed.destroy_process_group()
 
 
-def two_processes_step_s(urls: list[str], cfg: TrainConfig, steps: int, *, ddp: bool) -> float:
-    """Median step time of 2 processes at once: independent plain loops, or DDP without Ray.
+def interleaved_step_s(
+    urls: list[str], cfg: TrainConfig, *, rounds: int, block: int
+) -> tuple[dict[str, float], float]:
+    """Rank 0's median step seconds per ``INTERLEAVED_MODES`` mode, and rank 1's CPU share
+    while it waits out the solo blocks (near 0: the solo steps had the machine alone).
 
-    The first isolates what two processes sharing 2 cores cost each other; the second adds
-    gloo's all-reduce, so the rest of the Ray Train number is Ray's own.
+    The modes alternate every ``block`` steps for ``rounds`` rounds in the same two
+    processes, so a machine whose speed drifts over minutes (seen here: the same step 0.57 s
+    and 1.08 s within one minute) slows every mode alike and their ratios stay meaningful.
     """
     context = multiprocessing.get_context("spawn")
     results = context.Queue()
-    if ddp:
-        port = 29400 + os.getpid() % 1000
-        processes = [
-            context.Process(
-                target=_plain_ddp_process,
-                args=(rank, urls, to_dict(cfg), steps, port, results),
-            )
-            for rank in range(2)
-        ]
-    else:
-        processes = [
-            context.Process(target=_plain_process, args=(urls, to_dict(cfg), steps, results))
-            for _ in range(2)
-        ]
+    port = 29400 + os.getpid() % 1000
+    processes = [
+        context.Process(
+            target=_interleaved_process,
+            args=(rank, urls, to_dict(cfg), rounds, block, port, results),
+        )
+        for rank in range(2)
+    ]
     for process in processes:
         process.start()
-    values = [results.get(timeout=600) for _ in processes]
+    values = {rank: (medians, idle) for rank, medians, idle in
+              (results.get(timeout=1800) for _ in processes)}  # fmt: skip
     for process in processes:
         process.join()
-    if ddp:
-        return dict(values)[0]
-    return statistics.mean(values)
+    return values[0][0], values[1][1]
 
 
 def ray_step_s(shards: Path, cfg: TrainConfig, workers: int, steps: int, root: Path) -> float:
@@ -179,9 +215,44 @@ def ray_step_s(shards: Path, cfg: TrainConfig, workers: int, steps: int, root: P
     return statistics.median(windows[WARMUP_WINDOWS:])
 
 
+def _ray_rounds(
+    urls: list[str],
+    shards: Path,
+    configs: dict[str, TrainConfig],
+    rounds: int,
+    steps: int,
+    root: Path,
+) -> list[dict[str, float]]:
+    """Per round: the plain loop, then each Ray Train run of ``configs`` (name -> config, its
+    worker count from the batch); one more plain loop at the end. Each round's ``plain`` is
+    the mean of the plain loops before and after it, the reference its Ray runs are read
+    against (a drifting machine moves them together)."""
+    single = next(iter(configs.values()))
+    per_rank = load_config("cpu").optim.batch_size
+    plain = [plain_loop_step_s(urls, single, steps)]
+    measured = []
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        for index in range(rounds):
+            row = {}
+            for name, cfg in configs.items():
+                workers = cfg.optim.batch_size // per_rank
+                row[name] = ray_step_s(shards, cfg, workers, steps, root / f"{index}-{name}")
+            measured.append(row)
+            plain.append(plain_loop_step_s(urls, single, steps))
+    finally:
+        ray.shutdown()
+    return [
+        {"plain": (plain[index] + plain[index + 1]) / 2, **row}
+        for index, row in enumerate(measured)
+    ]
+
+
 def benchmark_train(quick: bool) -> str:
     tune_cpu_runtime()
     steps = 20 if quick else 40
+    rounds, block = (1, 2) if quick else (3, 4)
+    interleaved_rounds = 2 if quick else 6
     per_rank = load_config("cpu").optim.batch_size
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         root = Path(tmp)
@@ -189,71 +260,94 @@ def benchmark_train(quick: bool) -> str:
         urls, _ = shard_urls(shards, "train")
         single = _config(per_rank, 1, steps)
         double = _config(per_rank, 2, steps)
-        plain_s = plain_loop_step_s(urls, single, steps)
-        pair_s = two_processes_step_s(urls, single, steps, ddp=False)
         double_bf16 = _config(per_rank, 2, steps, "bf16")
-        plain_ddp_s = two_processes_step_s(urls, double, steps, ddp=True)
-        plain_ddp_bf16_s = two_processes_step_s(urls, double_bf16, steps, ddp=True)
+        interleaved = {
+            name: interleaved_step_s(urls, cfg, rounds=interleaved_rounds, block=block)
+            for name, cfg in (("fp32", double), ("bf16", double_bf16))
+        }
         loader_batches = 30
         loader_rate = samples_per_second(
             _loader(urls, single, loader_batches), loader_batches, per_rank
         )
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-        try:
-            one_s = ray_step_s(shards, single, 1, steps, root / "one")
-            two_s = ray_step_s(shards, double, 2, steps, root / "two")
-            two_bf16_s = ray_step_s(shards, double_bf16, 2, steps, root / "two-bf16")
-        finally:
-            ray.shutdown()
+        ray_rows = _ray_rounds(
+            urls, shards, {"one": single, "two": double, "two_bf16": double_bf16}, rounds,
+            steps, root / "ray",
+        )  # fmt: skip
 
-    rates = {
-        "plain": per_rank / plain_s,
-        "one": per_rank / one_s,
-        "two": 2 * per_rank / two_s,
-        "two_bf16": 2 * per_rank / two_bf16_s,
-    }
-    scaling = rates["two"] / rates["one"]
-    scaling_bf16 = rates["two_bf16"] / rates["one"]
-    overhead = 1.0 - plain_s / two_s
-    overhead_bf16 = 1.0 - plain_s / two_bf16_s
-    loader_ratio = loader_rate / rates["two"]
+    def median_of(ratio) -> float:
+        return statistics.median(ratio(row) for row in ray_rows)
+
+    scaling = median_of(lambda r: 2 * r["one"] / r["two"])
+    scaling_bf16 = median_of(lambda r: 2 * r["one"] / r["two_bf16"])
+    overhead = median_of(lambda r: 1 - r["plain"] / r["two"])
+    overhead_bf16 = median_of(lambda r: 1 - r["plain"] / r["two_bf16"])
+    overhead_one = median_of(lambda r: 1 - r["plain"] / r["one"])
+    two_rate = median_of(lambda r: 2 * per_rank / r["two"])
+    loader_ratio = loader_rate / two_rate
+    fp32, idle_cpu = interleaved["fp32"]
+    bf16, _ = interleaved["bf16"]
+    contention = fp32["pair"] / fp32["solo"]
+    ddp_fp32 = fp32["ddp"] / fp32["pair"]
+    ray_on_ddp = median_of(lambda r: r["two"] / r["plain"]) / (fp32["ddp"] / fp32["solo"])
 
     def verdict(ok: bool) -> str:
         return "met" if ok else "NOT met"
 
+    def interleaved_row(label: str, medians: dict[str, float]) -> str:
+        solo = medians["solo"]
+        cells = [f"{medians[mode]:.3f} ({medians[mode] / solo - 1:+.1%})" for mode in
+                 ("pair", "ddp")]  # fmt: skip
+        return f"| {label} | {solo:.3f} | {' | '.join(cells)} |"
+
+    def ray_row(index: int, row: dict[str, float]) -> str:
+        return (
+            f"| {index + 1} | {row['plain']:.3f} | {row['one']:.3f} | {row['two']:.3f} | "
+            f"{row['two_bf16']:.3f} | {2 * row['one'] / row['two']:.2f}x | "
+            f"{1 - row['plain'] / row['two']:.1%} |"
+        )
+
     return "\n".join(
         [
             f"`cpu` preset (128x128 from 320x320 shard JPEGs, half-width nets), batch {per_rank} "
-            f"per rank, one torch thread and one loader process per rank; {steps} steps per run, "
-            f"medians after {WARMUP_WINDOWS * LOG_EVERY} warm-up steps; step times include "
-            "waiting for data.",
+            "per rank, one torch thread and one loader process per rank; step times include "
+            "waiting for data. This machine's speed drifts by up to 2x within a minute, so "
+            "every comparison is made between runs interleaved in time.",
             "",
-            "| run | s/step | samples/s |",
-            "|---|---|---|",
-            f"| plain loop, 1 process, no Ray | {plain_s:.3f} | {rates['plain']:.1f} |",
-            f"| 2 independent plain loops at once (per process) | {pair_s:.3f} | "
-            f"{2 * per_rank / pair_s:.1f} (both) |",
-            f"| plain DDP, 2 processes, gloo, no Ray | {plain_ddp_s:.3f} | "
-            f"{2 * per_rank / plain_ddp_s:.1f} |",
-            f"| Ray Train, 1 worker | {one_s:.3f} | {rates['one']:.1f} |",
-            f"| plain DDP, 2 processes, gloo, bf16 all-reduce, no Ray | {plain_ddp_bf16_s:.3f} | "
-            f"{2 * per_rank / plain_ddp_bf16_s:.1f} |",
-            f"| Ray Train, 2 workers (DDP, gloo) | {two_s:.3f} | {rates['two']:.1f} |",
-            f"| Ray Train, 2 workers (DDP, gloo), `optim.grad_allreduce=bf16` | {two_bf16_s:.3f} | "
-            f"{rates['two_bf16']:.1f} |",
-            f"| loader alone, 1 process | | {loader_rate:.1f} |",
+            f"**Without Ray, interleaved.** Two gloo processes cycle every {block} steps through: "
+            "rank 0 alone while rank 1 waits (*plain loop*), both stepping without "
+            "communication (*2 independent loops*), both under DDP (*DDP*); "
+            f"{interleaved_rounds} rounds after {WARMUP_WINDOWS * LOG_EVERY} warm-up steps, "
+            f"rank 0's median s/step (vs the plain loop). Rank 1 used {idle_cpu:.0%} of a core "
+            "while waiting.",
+            "",
+            "| all-reduce | plain loop | 2 independent loops | DDP, gloo |",
+            "|---|---|---|---|",
+            interleaved_row("fp32", fp32),
+            interleaved_row("bf16 (`optim.grad_allreduce=bf16`)", bf16),
+            "",
+            f"**Ray Train** (`pipeline.train_loop.fit`, rank 0's logged step times, {steps} steps "
+            f"per run, medians after {WARMUP_WINDOWS * LOG_EVERY} warm-up steps); per round the "
+            "plain loop is the mean of the plain runs before and after it (s/step):",
+            "",
+            "| round | plain loop | Ray 1 worker | Ray 2 workers | Ray 2 workers, bf16 | "
+            "2 / 1 workers samples/s | overhead vs plain |",
+            "|---|---|---|---|---|---|---|",
+            *(ray_row(index, row) for index, row in enumerate(ray_rows)),
+            f"| loader alone, 1 process | {loader_rate:.1f} samples/s | | | | | |",
+            "",
+            f"Medians over the {len(ray_rows)} rounds:",
             "",
             f"- 2 workers / 1 worker: {scaling:.2f}x samples/s (bf16 all-reduce "
             f"{scaling_bf16:.2f}x), target >= {SCALING_TARGET}x: "
             f"{verdict(max(scaling, scaling_bf16) >= SCALING_TARGET)}.",
             f"- DDP + Ray overhead, 1 - plain step / 2-worker step: {overhead:.1%} (bf16 "
-            f"all-reduce {overhead_bf16:.1%}; 1 worker: {1.0 - plain_s / one_s:.1%}), target < "
+            f"all-reduce {overhead_bf16:.1%}; 1 worker: {overhead_one:.1%}), target < "
             f"{OVERHEAD_TARGET:.0%}: {verdict(min(overhead, overhead_bf16) < OVERHEAD_TARGET)}.",
-            f"- bf16 all-reduce against fp32: plain DDP {plain_ddp_bf16_s / plain_ddp_s - 1:+.1%}"
-            f" per step, Ray Train {two_bf16_s / two_s - 1:+.1%}.",
-            f"- Where the 2-worker step time goes, against the plain loop: two processes "
-            f"sharing the 2 cores {pair_s / plain_s - 1:+.1%}, gloo DDP on top "
-            f"{plain_ddp_s / pair_s - 1:+.1%}, Ray Train on top {two_s / plain_ddp_s - 1:+.1%}.",
+            f"- Where the 2-worker step goes, against the plain loop: two processes sharing "
+            f"the machine {contention - 1:+.1%} (a ceiling of {2 / contention:.2f}x on the "
+            f"2 / 1 ratio before any communication), gloo DDP on top {ddp_fp32 - 1:+.1%} "
+            f"(bf16 all-reduce {bf16['ddp'] / bf16['pair'] - 1:+.1%}), Ray Train on top "
+            f"{ray_on_ddp - 1:+.1%} (Ray rounds against the interleaved DDP ratio).",
             f"- loader alone / 2-worker training: {loader_ratio:.1f}x, target >= "
             f"{LOADER_TARGET:.0f}x: {verdict(loader_ratio >= LOADER_TARGET)}.",
         ]
