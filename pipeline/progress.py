@@ -3,8 +3,10 @@
 Every rank posts ``(step, pid, attempt)`` to a small Ray actor, the :class:`ProgressBoard`,
 and rank 0 adds the latest loss and throughput; the driver polls the board from a thread and
 prints one line (``step 120/400  loss 0.0712  41.3 samples/s  ETA 6m47s``) instead of a wall of
-worker logs. After a validation the line also shows its loss and, with ground-truth poses in
-the shards, the pose net's 5-frame ATE as a multiple of a constant straight-ahead step's
+worker logs. The rate is the training steps' own; the ETA is rank 0's wall time per step
+since its first post, validation and checkpoints included. After a validation the line also
+shows its loss and, with ground-truth poses in the shards, the pose net's 5-frame ATE as a
+multiple of a constant straight-ahead step's
 (``val loss 0.0652  ATE5 1.84x straight-ahead: WORSE than a constant step``), and flags a
 depth map gone flat (``depth FLAT (variation 0.07)``, ``pipeline.validation.FLAT_DEPTH_CV``)
 and a network with a dead layer (``depth_net layer DEAD (2% of its channels fire)``,
@@ -64,6 +66,10 @@ class BoardState:
     updated_s: float = 0.0
     validation: dict[str, float] = field(default_factory=dict)  # rank 0's latest
     collapse: str | None = None  # why training stopped, if a rank's CollapseWatch fired
+    # Rank 0's wall seconds per step since its first post of this attempt: unlike
+    # ``samples_per_s`` (the steps alone), it counts validation, checkpoints and logging.
+    wall_s_per_step: float | None = None
+    rate_anchor: tuple[float, int] | None = None  # (time, step) of that first post
 
 
 class ProgressBoard:
@@ -81,6 +87,8 @@ class ProgressBoard:
         self.state.attempts = max(self.state.attempts, attempt)
         self.state.total_steps = total_steps
         self.state.ranks[rank] = RankStatus(pid=pid, attempt=attempt, step=start_step)
+        if rank == 0:  # a new attempt: the time lost restarting is no training rate
+            self.state.rate_anchor, self.state.wall_s_per_step = None, None
         self.state.joins.append((attempt, rank, start_step))
         self.state.updated_s = time.time()
         return attempt
@@ -93,14 +101,21 @@ class ProgressBoard:
         samples_per_s: float | None = None,
         finished: bool = False,
     ) -> None:
+        now = time.time()
         status = self.state.ranks.get(rank)
         if status is not None:
             status.step, status.finished = step, finished
+        if rank == 0:
+            anchor = self.state.rate_anchor
+            if anchor is None:
+                self.state.rate_anchor = (now, step)
+            elif step > anchor[1]:
+                self.state.wall_s_per_step = (now - anchor[0]) / (step - anchor[1])
         if loss is not None:
             self.state.loss = loss
         if samples_per_s is not None:
             self.state.samples_per_s = samples_per_s
-        self.state.updated_s = time.time()
+        self.state.updated_s = now
 
     def post_validation(self, metrics: dict[str, float]) -> None:
         """Rank 0's latest validation metrics (``pipeline.validation.validate``)."""
@@ -144,8 +159,10 @@ def progress_line(state: BoardState, batch_size: int) -> str:
         parts.append(f"loss {state.loss:.4f}")
     if state.samples_per_s:
         parts.append(f"{state.samples_per_s:.1f} samples/s")
-        remaining = (state.total_steps - step) * batch_size / state.samples_per_s
-        parts.append(f"ETA {format_duration(remaining)}")
+        # The wall rate once there is one: validations, checkpoints and logging take time
+        # that the steps' own rate does not count.
+        s_per_step = state.wall_s_per_step or batch_size / state.samples_per_s
+        parts.append(f"ETA {format_duration((state.total_steps - step) * s_per_step)}")
     parts += validation_summary(state.validation)
     if state.attempts > 1:
         parts.append(f"(restart {state.attempts - 1})")

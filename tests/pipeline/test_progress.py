@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pytest
 
+from pipeline import progress
 from pipeline.progress import BoardState, ProgressBoard, format_duration, progress_line
 from pipeline.validation import (
     DEAD_LAYER_SHARE,
@@ -126,6 +127,39 @@ def test_progress_line_step_loss_rate_and_eta() -> None:
     # ETA: (10 - 3) steps * 20 samples / 2 samples/s = 70 s.
     assert line == "step 3/10  loss 0.0712  2.0 samples/s  ETA 1m10s"
     assert "restart" not in line
+
+
+def test_the_eta_follows_rank_0s_wall_time_once_it_has_two_posts(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    clock = iter([100.0, 100.0, 160.0])  # join, first post, second post
+    monkeypatch.setattr(progress.time, "time", lambda: next(clock))
+    board = ProgressBoard()
+    board.join(rank=0, pid=1, start_step=0, total_steps=100)
+    board.post(rank=0, step=10, loss=0.5, samples_per_s=20.0)
+    # One post: the steps' own rate, (100 - 10) steps * 4 samples / 20 samples/s = 18 s.
+    assert progress_line(board.snapshot(), batch_size=4).endswith("ETA 18s")
+    # Ten steps took 60 s of wall time (a validation among them): 6 s a step from now on.
+    board.post(rank=0, step=20, loss=0.4, samples_per_s=20.0)
+    assert board.snapshot().wall_s_per_step == pytest.approx(6.0)
+    assert progress_line(board.snapshot(), batch_size=4) == (
+        "step 20/100  loss 0.4000  20.0 samples/s  ETA 8m00s"
+    )
+
+
+def test_a_restart_drops_the_wall_rate_of_the_attempt_before() -> None:
+    board = ProgressBoard()
+    board.join(rank=0, pid=1, start_step=0, total_steps=100)
+    board.post(rank=0, step=10, samples_per_s=20.0)
+    board.post(rank=1, step=10)  # only rank 0's posts time the run
+    assert board.snapshot().wall_s_per_step is None
+    board.post(rank=0, step=20, samples_per_s=20.0)
+    assert board.snapshot().wall_s_per_step is not None
+    board.join(rank=0, pid=2, start_step=15, total_steps=100)
+    state = board.snapshot()
+    assert state.wall_s_per_step is None and state.rate_anchor is None
+    # Back to the steps' own rate: (100 - 15) * 4 / 20 = 17 s.
+    assert progress_line(state, batch_size=4).endswith("ETA 17s  (restart 1)")
 
 
 def test_progress_line_without_throughput_has_no_eta() -> None:
