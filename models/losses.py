@@ -19,6 +19,7 @@ each term separately for logging.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import torch
@@ -332,6 +333,21 @@ def average_where(errors: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
     return torch.where(samples[:, None, None, None], mean, errors)
 
 
+def sources_to_compare(
+    errors: torch.Tensor, *, min_over_sources: bool, average_sources: torch.Tensor | None
+) -> torch.Tensor:
+    """The (B, N', H, W) errors the per-pixel minimum runs over, from (B, N, H, W) per-source
+    errors: all N (paper eq. 3); their mean alone, N' = 1 (``min_over_sources`` off,
+    monodepth2's avg_reprojection ablation); or the mean in the place of every source for
+    the (B,) bool ``average_sources`` samples (``average_where``). Warped and identity errors
+    go through the same rule, so the auto-mask compares like with like."""
+    if not min_over_sources:
+        return errors.mean(dim=1, keepdim=True)
+    if average_sources is not None:
+        return average_where(errors, average_sources)
+    return errors
+
+
 class LossTerms(NamedTuple):
     """The objective and its parts, each a scalar tensor (for logging)."""
 
@@ -379,28 +395,26 @@ def multiscale_loss(
     """
     # The target's SSIM statistics are shared by every source at every scale.
     target_stats = block_stats(target) if ssim_weight != 0.0 else None
+    compare = functools.partial(
+        sources_to_compare, min_over_sources=min_over_sources, average_sources=average_sources
+    )
     identity_errors = (
-        per_source_photometric_errors(
-            sources, target, ssim_weight=ssim_weight, target_stats=target_stats
+        compare(
+            per_source_photometric_errors(
+                sources, target, ssim_weight=ssim_weight, target_stats=target_stats
+            )
         )
         if automask
         else None
-    )  # (B, N, H, W)
-    if identity_errors is not None and not min_over_sources:
-        identity_errors = identity_errors.mean(dim=1, keepdim=True)
-    if identity_errors is not None and min_over_sources and average_sources is not None:
-        identity_errors = average_where(identity_errors, average_sources)
+    )  # (B, N', H, W)
     photometric_terms, smoothness_terms = [], []
     automask_fraction = target.new_ones(())
     for scale, (warped_s, inv_depth_s) in enumerate(zip(warped, inv_depths, strict=True)):
-        errors = per_source_photometric_errors(
-            warped_s, target, ssim_weight=ssim_weight, target_stats=target_stats
-        )  # (B, N, H, W)
-        if not min_over_sources:
-            # monodepth2's avg_reprojection ablation: average the sources, then auto-mask.
-            errors = errors.mean(dim=1, keepdim=True)
-        elif average_sources is not None:
-            errors = average_where(errors, average_sources)
+        errors = compare(
+            per_source_photometric_errors(
+                warped_s, target, ssim_weight=ssim_weight, target_stats=target_stats
+            )
+        )  # (B, N', H, W)
         reprojection = min_reprojection(errors, identity_errors, generator=generator)
         photometric_terms.append(reprojection.loss_map.mean())
         if scale == 0:

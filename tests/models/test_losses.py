@@ -20,6 +20,7 @@ from models.losses import (
     per_source_photometric_errors,
     photometric_error,
     rotation_pair_error,
+    sources_to_compare,
     ssim,
     ssim_dissimilarity,
     static_pair_share,
@@ -212,6 +213,24 @@ def test_per_sample_source_averaging_under_the_minimum() -> None:
     alone = 0.5 * (photometric(0, min_over_sources=False) + photometric(1))
     assert photometric(1) < 1e-5 < photometric(0, min_over_sources=False)
     torch.testing.assert_close(float(mixed.photometric), alone, rtol=1e-6, atol=0)
+
+
+def test_sources_to_compare_keeps_averages_or_mixes_per_sample() -> None:
+    errors = torch.rand(2, 3, 4, 5)  # (B, N, H, W)
+    mean = errors.mean(dim=1, keepdim=True)
+    kept = sources_to_compare(errors, min_over_sources=True, average_sources=None)
+    assert kept is errors
+    averaged = sources_to_compare(errors, min_over_sources=False, average_sources=None)
+    torch.testing.assert_close(averaged, mean)  # (B, 1, H, W): one candidate per pixel
+    # The ablation averages every sample, whatever the per-sample flags say.
+    flags = torch.tensor([True, False])
+    torch.testing.assert_close(
+        sources_to_compare(errors, min_over_sources=False, average_sources=flags), mean
+    )
+    mixed = sources_to_compare(errors, min_over_sources=True, average_sources=flags)
+    assert mixed.shape == errors.shape
+    torch.testing.assert_close(mixed[0], mean[0].expand(3, 4, 5))
+    torch.testing.assert_close(mixed[1], errors[1])
 
 
 def test_automask_in_multiscale_loss_uses_unwarped_sources() -> None:
