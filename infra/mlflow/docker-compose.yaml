@@ -34,7 +34,9 @@ services:
       postgres:
         condition: service_healthy
     environment:
-      MLFLOW_BACKEND_STORE_URI: postgresql://${POSTGRES_USER:-mlflow}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/${POSTGRES_DB:-mlflow}
+      # The driver is named: SQLAlchemy 2.1 (what mlflow 3.18 installs) reads a bare
+      # postgresql:// as psycopg 3, which the -full image does not have.
+      MLFLOW_BACKEND_STORE_URI: postgresql+psycopg2://${POSTGRES_USER:-mlflow}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/${POSTGRES_DB:-mlflow}
     # The URI is a positional argument of `mlflow db upgrade`; the shell reads it from the
     # environment ($$ is a literal $ for compose).
     command: ["sh", "-c", "mlflow db upgrade \"$${MLFLOW_BACKEND_STORE_URI}\""]
@@ -54,7 +56,7 @@ services:
       - mlflow
       - server
       - --backend-store-uri
-      - postgresql://${POSTGRES_USER:-mlflow}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/${POSTGRES_DB:-mlflow}
+      - postgresql+psycopg2://${POSTGRES_USER:-mlflow}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/${POSTGRES_DB:-mlflow}
       - --artifacts-destination
       - s3://${MLFLOW_S3_BUCKET:?set MLFLOW_S3_BUCKET}/mlflow-artifacts
       # 0.0.0.0 inside the container, so the published port reaches it; which Host headers the

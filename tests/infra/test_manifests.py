@@ -45,6 +45,10 @@ READMES = [INFRA / "README.md", DOCKER / "README.md"]
 YAML_FILES = sorted([*INFRA.rglob("*.yaml"), *INFRA.rglob("*.yml")])
 LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 PLACEHOLDER = "CHANGE_ME"
+# Every Postgres URI names its driver: SQLAlchemy 2.1, which mlflow 3.18 installs, reads a bare
+# postgresql:// as psycopg 3, and mlflow's -full image has psycopg2 only
+# (tests/infra/test_mlflow_postgres.py runs these URIs against a real Postgres).
+POSTGRES_URI_PREFIX = "postgresql+psycopg2://"
 SECRET_NAME = re.compile(r"PASSWORD|SECRET|TOKEN|ACCESS_KEY|CREDENTIAL|BACKEND_STORE_URI")
 URL_USERINFO = re.compile(r"://(?P<userinfo>[^/@]*)@")
 JOB_COMMAND = re.compile(r"\bpython3?\s+(?:\S*/)?jobs/(?P<job>[A-Za-z_]\w*)\.py(?P<rest>[^\n]*)")
@@ -540,7 +544,7 @@ def test_compose_runs_mlflow_on_postgres_after_its_schema_upgrade() -> None:
     server = services["mlflow"]
     argv = server["command"]
     assert argv[:2] == ["mlflow", "server"], argv
-    assert _flag(argv, "--backend-store-uri").startswith("postgresql://")
+    assert _flag(argv, "--backend-store-uri").startswith(POSTGRES_URI_PREFIX)
     assert _flag(argv, "--artifacts-destination").startswith("s3://")
     assert _flag(argv, "--host") == "0.0.0.0"
     assert _flag(argv, "--allowed-hosts")
@@ -548,7 +552,9 @@ def test_compose_runs_mlflow_on_postgres_after_its_schema_upgrade() -> None:
     assert server["depends_on"][upgrade]["condition"] == "service_completed_successfully"
     database = next(name for name, s in services.items() if s["image"].startswith("postgres"))
     assert services[upgrade]["depends_on"][database]["condition"] == "service_healthy"
-    assert "postgresql://" in services[upgrade]["environment"]["MLFLOW_BACKEND_STORE_URI"]
+    assert services[upgrade]["environment"]["MLFLOW_BACKEND_STORE_URI"].startswith(
+        POSTGRES_URI_PREFIX
+    )
 
 
 def _deployment_args(name: str = "mlflow") -> list[str]:
@@ -574,6 +580,9 @@ def test_k8s_mlflow_upgrades_its_schema_in_a_job_and_serves_postgres_and_s3() ->
     for doc in [upgrades[0], next(d for _, d in _kube("Deployment"))]:
         env = {e["name"]: e for e in doc["spec"]["template"]["spec"]["containers"][0]["env"]}
         assert "secretKeyRef" in env["MLFLOW_BACKEND_STORE_URI"]["valueFrom"]
+    stores = [d["stringData"]["backend-store-uri"] for _, d in _kube("Secret")
+              if "backend-store-uri" in d.get("stringData", {})]  # fmt: skip
+    assert stores and all(uri.startswith(POSTGRES_URI_PREFIX) for uri in stores), stores
 
 
 def _mlflow_host_check() -> Callable[[list[str], str], bool]:

@@ -10,7 +10,7 @@ metadata:
   namespace: mlops
 type: Opaque
 stringData:
-  backend-store-uri: postgresql://mlflow:CHANGE_ME@CHANGE_ME.postgres.example.internal:5432/mlflow
+  backend-store-uri: postgresql+psycopg2://mlflow:CHANGE_ME@CHANGE_ME.postgres.example.internal:5432/mlflow
 ---
 # S3 credentials of the server (artifacts are proxied through it: --artifacts-destination).
 # Delete the access keys when the pod gets S3 access from IRSA / workload identity; keep
