@@ -2,12 +2,12 @@
 server (Debian's PostgreSQL, password auth, on 127.0.0.1) and the local S3-compatible store
 stand in for the compose file's ``postgres`` service and for S3.
 
-The compose file's ``mlflow db upgrade`` command creates the schema and, run again, leaves it
-as it is; then its ``mlflow server`` command, with the values of ``.env.example`` filled in,
-serves a run whose artifact lands in the bucket, and the run is in Postgres. Only what a
-machine without Docker must change is changed: the ``postgres`` host becomes 127.0.0.1 and a
-free port, the server binds 127.0.0.1 with one worker. Everything is checked through each
-server's own API.
+The compose file's ``mlflow db upgrade`` command creates the schema, and the Kubernetes
+upgrade Job's command, run after it, leaves the schema as it is. Then the compose file's
+``mlflow server`` command, with the values of ``.env.example`` filled in, serves a run whose
+artifact lands in the bucket, and the run is in Postgres. Only what a machine without Docker
+must change is changed: the ``postgres`` host becomes 127.0.0.1 and a free port, and the
+server binds 127.0.0.1 with one worker. Everything is checked through each server's own API.
 
 PostgreSQL comes with this machine kind's image (``.ci/run`` installs it where it is missing).
 Without it the test skips, unless ``TWOSTREAM_REQUIRE_POSTGRES`` is set (CI), where it fails.
@@ -44,6 +44,8 @@ S3_SERVER = REPO / "infra" / "local" / "s3_server.py"
 VENV_BIN = Path(sys.executable).parent
 POSTGRES_USER = "postgres"  # who runs the server when the tests run as root (initdb refuses)
 # ${NAME}, ${NAME:-default} and ${NAME:?error}: the interpolation compose applies.
+# $(NAME): how Kubernetes expands a container's env into its command and args.
+KUBE_VARIABLE = re.compile(r"\$\((?P<name>\w+)\)")
 COMPOSE_VARIABLE = re.compile(r"\$\{(?P<name>\w+)(?::(?P<op>[-?])(?P<arg>[^}]*))?\}")
 
 
@@ -156,7 +158,19 @@ def _mlflow_env(values: Mapping[str, str]) -> dict[str, str]:
     return env | dict(values)
 
 
-def test_the_compose_files_upgrade_and_server_commands_work_on_postgres_and_s3(
+def _kubernetes_upgrade(store_uri: str) -> list[str]:
+    """The command of k8s/db-upgrade-job.yaml's container, its ``$(VAR)`` references expanded
+    as Kubernetes does, with ``store_uri`` as the Secret's backend-store-uri."""
+    job = yaml.safe_load((MLFLOW_INFRA / "k8s" / "db-upgrade-job.yaml").read_text())
+    (container,) = job["spec"]["template"]["spec"]["containers"]
+    env = {"MLFLOW_BACKEND_STORE_URI": store_uri}
+    references = {e["name"] for e in container["env"]}
+    assert references == set(env), references
+    argv = [*container["command"], *container.get("args", [])]
+    return [KUBE_VARIABLE.sub(lambda m: env[m["name"]], part) for part in argv]
+
+
+def test_the_upgrade_and_server_commands_work_on_postgres_and_s3(
     tmp_path: Path,
 ) -> None:
     compose = yaml.safe_load((MLFLOW_INFRA / "docker-compose.yaml").read_text())
@@ -182,13 +196,14 @@ def test_the_compose_files_upgrade_and_server_commands_work_on_postgres_and_s3(
                 filled = _interpolate(text, values)
                 return filled.replace("@postgres:5432/", here)
 
-            # The schema, by the upgrade service's command; a second run changes nothing.
+            # The schema, by the upgrade service's command; then the Kubernetes Job's command
+            # (the migration after an mlflow upgrade) finds it current and changes nothing.
             upgrade = services["mlflow-db-upgrade"]
             upgrade_env = {k: local(v) for k, v in upgrade["environment"].items()}
             store_uri = upgrade_env["MLFLOW_BACKEND_STORE_URI"]
             assert here in store_uri and password in store_uri
-            command = [local(part) for part in upgrade["command"]]
-            for _ in range(2):
+            compose_upgrade = [local(part) for part in upgrade["command"]]
+            for command in (compose_upgrade, _kubernetes_upgrade(store_uri)):
                 result = subprocess.run(command, env=_mlflow_env(values) | upgrade_env,
                                         capture_output=True, text=True, timeout=300,
                                         check=False)  # fmt: skip
