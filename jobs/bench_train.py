@@ -218,25 +218,23 @@ def ray_step_s(shards: Path, cfg: TrainConfig, workers: int, steps: int, root: P
 def _ray_rounds(
     urls: list[str],
     shards: Path,
-    configs: dict[str, TrainConfig],
+    single: TrainConfig,
+    runs: dict[str, tuple[TrainConfig, int]],
     rounds: int,
     steps: int,
     root: Path,
 ) -> list[dict[str, float]]:
-    """Per round: the plain loop, then each Ray Train run of ``configs`` (name -> config, its
-    worker count from the batch); one more plain loop at the end. Each round's ``plain`` is
-    the mean of the plain loops before and after it, the reference its Ray runs are read
-    against (a drifting machine moves them together)."""
-    single = next(iter(configs.values()))
-    per_rank = load_config("cpu").optim.batch_size
+    """Per round: the plain loop on ``single``, then each Ray Train run of ``runs`` (name ->
+    config and worker count); one more plain loop at the end. Each round's ``plain`` is the
+    mean of the plain loops before and after it, the reference its Ray runs are read against
+    (a drifting machine moves them together)."""
     plain = [plain_loop_step_s(urls, single, steps)]
     measured = []
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         for index in range(rounds):
             row = {}
-            for name, cfg in configs.items():
-                workers = cfg.optim.batch_size // per_rank
+            for name, (cfg, workers) in runs.items():
                 row[name] = ray_step_s(shards, cfg, workers, steps, root / f"{index}-{name}")
             measured.append(row)
             plain.append(plain_loop_step_s(urls, single, steps))
@@ -269,10 +267,8 @@ def benchmark_train(quick: bool) -> str:
         loader_rate = samples_per_second(
             _loader(urls, single, loader_batches), loader_batches, per_rank
         )
-        ray_rows = _ray_rounds(
-            urls, shards, {"one": single, "two": double, "two_bf16": double_bf16}, rounds,
-            steps, root / "ray",
-        )  # fmt: skip
+        runs = {"one": (single, 1), "two": (double, 2), "two_bf16": (double_bf16, 2)}
+        ray_rows = _ray_rounds(urls, shards, single, runs, rounds, steps, root / "ray")
 
     def median_of(ratio) -> float:
         return statistics.median(ratio(row) for row in ray_rows)

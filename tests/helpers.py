@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -13,6 +16,19 @@ def free_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
+
+
+LOCAL_INFRA = Path(__file__).resolve().parents[1] / "infra" / "local"
+
+
+def run_local_script(name: str, *args: str, env: dict[str, str] | None = None) -> str:
+    """Run ``infra/local/<name>`` with this Python; its stdout, or fail with its output."""
+    result = subprocess.run(
+        [sys.executable, str(LOCAL_INFRA / name), *args],
+        capture_output=True, text=True, timeout=200, check=False, env=env,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
+    return result.stdout
 
 
 def make_K(

@@ -31,7 +31,7 @@ import boto3
 import psycopg2
 import pytest
 import yaml
-from helpers import free_port
+from helpers import free_port, run_local_script
 from mlflow.tracking import MlflowClient
 
 from infra.local import service
@@ -40,7 +40,6 @@ pytestmark = [pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
 MLFLOW_INFRA = REPO / "infra" / "mlflow"
-S3_SERVER = REPO / "infra" / "local" / "s3_server.py"
 VENV_BIN = Path(sys.executable).parent
 POSTGRES_USER = "postgres"  # who runs the server when the tests run as root (initdb refuses)
 # ${NAME}, ${NAME:-default} and ${NAME:?error}: the interpolation compose applies.
@@ -122,12 +121,11 @@ def _postgres(user: str, password: str, database: str) -> Iterator[int]:
 
     started = False
     try:
-        if os.geteuid() == 0:
-            shutil.chown(root, pwd.getpwnam(POSTGRES_USER).pw_uid)
         password_file = root / "password"
         password_file.write_text(password)
         if os.geteuid() == 0:
-            shutil.chown(password_file, pwd.getpwnam(POSTGRES_USER).pw_uid)
+            for path in (root, password_file):
+                shutil.chown(path, pwd.getpwnam(POSTGRES_USER).pw_uid)
         run(str(bin_dir / "initdb"), "-D", str(data), "-U", user, "--pwfile", str(password_file),
             "-A", "scram-sha-256", "-E", "UTF8")  # fmt: skip
         run(str(bin_dir / "pg_ctl"), "-D", str(data), "-l", str(root / "server.log"), "-w",
@@ -142,16 +140,11 @@ def _postgres(user: str, password: str, database: str) -> Iterator[int]:
         shutil.rmtree(root, ignore_errors=True)
 
 
-def _s3_script(*args: str) -> str:
-    result = subprocess.run([sys.executable, str(S3_SERVER), *args], capture_output=True,
-                            text=True, timeout=200, check=False)  # fmt: skip
-    assert result.returncode == 0, result.stdout + result.stderr
-    return result.stdout
-
-
 def _mlflow_env(values: Mapping[str, str]) -> dict[str, str]:
-    """This environment with the venv's mlflow first on PATH and no S3 setting of its own:
-    only what ``values`` (the .env) says reaches the server."""
+    """This environment with the venv's mlflow first on PATH, without its own AWS_ and
+    MLFLOW_ settings, and ``values`` (the .env) on top. (``service.start`` lays it over this
+    process's environment, so for the server the removal holds only where the suite sets
+    none of those, as it does not.)"""
     env = {k: v for k, v in os.environ.items()
            if not k.startswith(("AWS_", "MLFLOW_"))}  # fmt: skip
     env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
@@ -179,7 +172,16 @@ def test_the_upgrade_and_server_commands_work_on_postgres_and_s3(
     bucket = "twostream-mlflow"
     s3_state = tmp_path / "s3"
     s3_port = free_port()
-    _s3_script("start", "--port", str(s3_port), "--state-dir", str(s3_state), "--bucket", bucket)
+    run_local_script(
+        "s3_server.py",
+        "start",
+        "--port",
+        str(s3_port),
+        "--state-dir",
+        str(s3_state),
+        "--bucket",
+        bucket,
+    )
     try:
         endpoint = f"http://127.0.0.1:{s3_port}"
         values = _env_example(
@@ -268,4 +270,4 @@ def test_the_upgrade_and_server_commands_work_on_postgres_and_s3(
         assert any(k.startswith("mlflow-artifacts/") and k.endswith(f"{run_id}/artifacts/note.txt")
                    for k in keys), keys  # fmt: skip
     finally:
-        _s3_script("stop", "--state-dir", str(s3_state))
+        run_local_script("s3_server.py", "stop", "--state-dir", str(s3_state))

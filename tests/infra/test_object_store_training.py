@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pyarrow.fs as pafs
 import pytest
+from helpers import run_local_script
 from mlflow.tracking import MlflowClient
 
 from ingest.synthetic import SynthConfig, write_dataset
@@ -20,7 +21,6 @@ from ingest.synthetic import SynthConfig, write_dataset
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
-LOCAL = REPO / "infra" / "local"
 S3_PORT, MLFLOW_PORT = 5613, 5413  # not the defaults: a developer's servers may be running
 SHARDS = "s3://twostream/shards"
 TINY = [
@@ -31,15 +31,6 @@ TINY = [
     "schedule.checkpoint_every=2",
     "schedule.log_every=1",
 ]
-
-
-def _script(name: str, *args: str, env: dict[str, str] | None = None) -> str:
-    result = subprocess.run(
-        [sys.executable, str(LOCAL / name), *args],
-        capture_output=True, text=True, timeout=200, check=False, env=env,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stdout + result.stderr
-    return result.stdout
 
 
 def _job(script: str, args: list[str], env: dict[str, str]) -> None:
@@ -54,10 +45,12 @@ def test_ingest_to_s3_train_from_s3_track_over_http(tmp_path: Path) -> None:
     s3_state, mlflow_state = tmp_path / "s3", tmp_path / "mlflow"
     store = tmp_path / "mlflow-store"
     try:
-        _script("s3_server.py", "start", "--port", str(S3_PORT), "--state-dir", str(s3_state))
-        _script("mlflow_server.py", "start", "--port", str(MLFLOW_PORT), "--state-dir",
+        run_local_script(
+            "s3_server.py", "start", "--port", str(S3_PORT), "--state-dir", str(s3_state)
+        )
+        run_local_script("mlflow_server.py", "start", "--port", str(MLFLOW_PORT), "--state-dir",
                 str(mlflow_state), "--store", str(store))  # fmt: skip
-        exports = _script("s3_server.py", "env", "--state-dir", str(s3_state))
+        exports = run_local_script("s3_server.py", "env", "--state-dir", str(s3_state))
         aws = dict(line.removeprefix("export ").split("=", 1) for line in exports.splitlines())
         uri = f"http://127.0.0.1:{MLFLOW_PORT}"
         env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS",)}
@@ -102,8 +95,8 @@ def test_ingest_to_s3_train_from_s3_track_over_http(tmp_path: Path) -> None:
         summary = json.loads(Path(local).read_text())
         assert run.data.tags["dataset_digest"] == summary["digest"]
     finally:
-        _script("mlflow_server.py", "stop", "--state-dir", str(mlflow_state))
-        _script("s3_server.py", "stop", "--state-dir", str(s3_state))
+        run_local_script("mlflow_server.py", "stop", "--state-dir", str(mlflow_state))
+        run_local_script("s3_server.py", "stop", "--state-dir", str(s3_state))
     listing = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=True)
     assert not [line for line in listing.stdout.splitlines()
                 if f"-p {S3_PORT}" in line or str(store) in line]  # fmt: skip
