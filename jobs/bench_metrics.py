@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ingest import kitti_gt
 from jobs.benchmark import median_seconds
 from pipeline.metrics import (
     ALIGN_MODES,
@@ -33,11 +34,8 @@ from pipeline.trajectory import (
     write_trajectory,
 )
 
-KITTI_POSES_DIR = (
-    Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_odometry" / "poses"
-)
 SEQUENCE = "00"
-# The official devkit (evaluate_odometry.cpp) on sequence 00, as given in issue 6; target 5x.
+# The official devkit (evaluate_odometry.cpp) on sequence 00 takes this long; the target is 5x.
 DEVKIT_SECONDS = 0.026
 TARGET_SECONDS = 5 * DEVKIT_SECONDS
 REPEATS = 15
@@ -71,9 +69,9 @@ def perturbed_estimate(gt: np.ndarray, seed: int = SEED) -> np.ndarray:
     return chain_relative_transforms(steps)
 
 
-def benchmark_metrics(poses_dir: Path = KITTI_POSES_DIR) -> str:
-    """Time every odometry metric on sequence 00; return a Markdown body."""
-    gt_trajectory = read_trajectory(poses_dir / f"{SEQUENCE}.txt")
+def benchmark_metrics() -> str:
+    """Time every odometry metric on sequence 00 (the shipped ground truth); return Markdown."""
+    gt_trajectory = read_trajectory(kitti_gt.pose_file(SEQUENCE))
     gt = gt_trajectory.poses
     est = perturbed_estimate(gt)
     gt0, est0 = express_in_frame(gt), express_in_frame(est)
@@ -86,7 +84,9 @@ def benchmark_metrics(poses_dir: Path = KITTI_POSES_DIR) -> str:
     with tempfile.TemporaryDirectory(prefix="bench_metrics_") as folder:
         est_path = Path(folder) / "est.txt"
         write_trajectory(est_path, Trajectory(est, np.arange(len(est)), None, "est"))
-        gt_path = poses_dir / f"{SEQUENCE}.txt"
+        # The plain text file, as the devkit reads it (not the shipped .xz copy).
+        gt_path = Path(folder) / f"{SEQUENCE}.txt"
+        gt_path.write_text(kitti_gt.read_text(kitti_gt.pose_file(SEQUENCE)))
 
         def from_files() -> None:
             reference, estimate = read_trajectory(gt_path), read_trajectory(est_path)
@@ -125,7 +125,7 @@ def benchmark_metrics(poses_dir: Path = KITTI_POSES_DIR) -> str:
         f"estimate = GT with {SCALE_DRIFT:.0%} scale drift and per-step noise; medians of "
         f"{REPEATS} runs after {WARMUP} warm-ups, in process (interpreter start and imports "
         "excluded). Devkit reference: the official C++ `evaluate_odometry` on sequence 00, "
-        f"{DEVKIT_SECONDS} s (issue 6).\n\n"
+        f"{DEVKIT_SECONDS} s.\n\n"
         "| what | time (ms) | vs devkit |\n|---|---|---|\n"
         f"{table}\n\n"
         f"Slowest full evaluation {worst:.3f} s against the target of {TARGET_SECONDS:.2f} s "

@@ -8,7 +8,7 @@ Conventions (those of ``models.geometry``):
 - A relative transform ``T_{i+1}_i`` maps points from camera i into camera i+1; it is what our
   pose net predicts for the ordered pair (i, i+1). ``chain_relative_transforms`` turns the
   N-1 of them into N poses with frame 0 as the origin, ``T_world_{i+1} = T_world_i @ T_i_{i+1}``
-  (METHOD.md d.2 step 1, SC-SfMLearner ``test_vo.py``); ``relative_transforms`` is its inverse.
+  (docs/method.md d.2 step 1, SC-SfMLearner ``test_vo.py``); ``relative_transforms`` is its inverse.
 
 File formats (``read_trajectory`` detects them from the column count, ``FORMATS``):
 
@@ -30,6 +30,8 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+
+from ingest import kitti_gt
 
 TrajectoryFormat = Literal["kitti", "kitti13", "tum"]
 FORMATS: dict[TrajectoryFormat, int] = {"kitti": 12, "kitti13": 13, "tum": 8}
@@ -272,15 +274,18 @@ def parse_trajectory(
 def read_trajectory(
     path: str | Path, fmt: TrajectoryFormat | Literal["auto"] = "auto"
 ) -> Trajectory:
-    """Read a KITTI (12 or 13 columns) or TUM trajectory file; see ``parse_trajectory``."""
+    """Read a KITTI (12 or 13 columns) or TUM trajectory file; see ``parse_trajectory``.
+
+    A name ending in ``.xz`` or ``.gz`` is decompressed first (the shipped ground truth).
+    """
     path = Path(path)
-    return parse_trajectory(path.read_text(), name=str(path), fmt=fmt)
+    return parse_trajectory(kitti_gt.read_text(path), name=str(path), fmt=fmt)
 
 
 def read_timestamps(path: str | Path) -> np.ndarray:
     """A KITTI ``times.txt``: (N,) float64 seconds, one per line."""
     path = Path(path)
-    numbers, rows = _data_lines(path.read_text())
+    numbers, rows = _data_lines(kitti_gt.read_text(path))
     for number, tokens in zip(numbers, rows, strict=True):
         if len(tokens) != 1:
             raise TrajectoryFormatError(f"{path}:{number}: expected one timestamp per line")
@@ -332,7 +337,7 @@ def chain_relative_transforms(
     Args:
         T_next_prev: (N-1, 4, 4) ``T_{i+1}_i`` (maps points from camera i into camera i+1),
             e.g. the pose net's predictions for the pairs (i, i+1).
-        T_world_first: (4, 4) pose of frame 0; identity by default (METHOD.md d.2 step 1).
+        T_world_first: (4, 4) pose of frame 0; identity by default (docs/method.md d.2 step 1).
 
     Returns:
         (N, 4, 4) float64 ``T_world_i``, ``T_world_{i+1} = T_world_i @ inv(T_{i+1}_i)``.

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ingest import kitti_gt
+
 FRAME_RATE_HZ = 10.0
 FRAME_DT_S = 1.0 / FRAME_RATE_HZ
 # KITTI's cam0 is mounted 1.65 m above the road (Geiger et al., IJRR 2013, fig. 3).
@@ -91,12 +93,9 @@ class StopPattern:
 
 
 def default_kitti_poses_dir() -> Path:
-    """Return ``$TWOSTREAM_KITTI_POSES`` or ``<repo>/../shared/data/kitti_odometry/poses``."""
+    """Return ``$TWOSTREAM_KITTI_POSES``, or the ground truth shipped in ``ingest/kitti_gt``."""
     override = os.environ.get(KITTI_POSES_ENV)
-    if override:
-        return Path(override)
-    repo_root = Path(__file__).resolve().parents[2]
-    return repo_root.parent / "shared" / "data" / "kitti_odometry" / "poses"
+    return Path(override) if override else kitti_gt.POSES_DIR
 
 
 def kitti_sequence_name(sequence: int | str) -> str:
@@ -111,7 +110,7 @@ def kitti_sequence_name(sequence: int | str) -> str:
 
 
 def load_kitti_poses(path: Path | str) -> np.ndarray:
-    """Read a KITTI ``poses/NN.txt`` file.
+    """Read a KITTI ``poses/NN.txt`` file (or its ``.xz`` / ``.gz`` copy).
 
     Returns:
         (N, 4, 4) float64 camera-to-world poses, one per line of 12 row-major numbers.
@@ -158,7 +157,8 @@ def kitti_path(
         sequence: odometry sequence 0..10 (``"05"`` or ``5``).
         start: first frame of the sub-range.
         num_frames: number of frames.
-        poses_dir: folder with ``00.txt..10.txt``; default ``default_kitti_poses_dir()``.
+        poses_dir: folder with ``00.txt..10.txt`` (or ``.txt.xz``); default
+            ``default_kitti_poses_dir()``.
 
     Returns:
         The re-anchored sub-range at 10 Hz; its layout follows the real road up to
@@ -166,7 +166,7 @@ def kitti_path(
     """
     name = kitti_sequence_name(sequence)
     folder = Path(poses_dir) if poses_dir is not None else default_kitti_poses_dir()
-    file = folder / f"{name}.txt"
+    file = kitti_gt.find_text_file(folder, f"{name}.txt")  # NN.txt, or NN.txt.xz as shipped
     if not file.is_file():
         raise FileNotFoundError(
             f"KITTI ground-truth poses not found: {file} (searched {folder}; set "

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from ingest.synthetic import LAYOUTS, default_kitti_poses_dir
+from ingest.synthetic import LAYOUTS
 from jobs.synth import main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,9 +48,6 @@ def test_bad_input_is_a_clear_error(
     assert message in capsys.readouterr().err
 
 
-@pytest.mark.skipif(
-    not (default_kitti_poses_dir() / "04.txt").is_file(), reason="KITTI poses not found"
-)
 def test_frames_beyond_the_kitti_trajectory(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

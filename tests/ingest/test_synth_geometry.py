@@ -14,7 +14,6 @@ import pytest
 import torch
 
 from ingest.synthetic import SynthConfig, make_sequence, render_sequence
-from ingest.synthetic.paths import KITTI_POSES_ENV, default_kitti_poses_dir
 from models.geometry import warp_image
 
 WIDTH, HEIGHT = 160, 128
@@ -187,13 +186,6 @@ def test_depth_is_z_depth_of_the_road_under_the_camera(drive: dict) -> None:
         assert frames[0].depth[row, column] == pytest.approx(expected, rel=0.02)
 
 
-def kitti_poses_available() -> bool:
-    return (default_kitti_poses_dir() / "00.txt").is_file()
-
-
-@pytest.mark.skipif(
-    not kitti_poses_available(), reason=f"KITTI poses not found (set {KITTI_POSES_ENV})"
-)
 def test_gt_warp_on_a_real_kitti_trajectory() -> None:
     """Real speed, pitch and roll: frames of KITTI 00 from frame 100 on."""
     data = _render(

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import lzma
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from ingest import kitti_gt
 from ingest.synthetic import (
     FRAME_RATE_HZ,
     KITTI_POSES_ENV,
@@ -22,23 +24,18 @@ from ingest.synthetic import (
 from ingest.synthetic.ground import build_ground
 from ingest.synthetic.street import build_centreline
 
-KITTI_DIR = default_kitti_poses_dir()
-needs_kitti = pytest.mark.skipif(
-    not (KITTI_DIR / "04.txt").is_file(), reason=f"KITTI poses not found (set {KITTI_POSES_ENV})"
-)
-
 
 def read_kitti_file(path: Path) -> np.ndarray:
     """Independent reader: (N, 4, 4) from 12 numbers per line."""
-    rows = [[float(x) for x in line.split()] for line in path.read_text().splitlines()]
+    text = lzma.decompress(path.read_bytes()).decode() if path.suffix == ".xz" else path.read_text()
+    rows = [[float(x) for x in line.split()] for line in text.splitlines()]
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     poses[:, :3, :] = np.array(rows).reshape(-1, 3, 4)
     return poses
 
 
-@needs_kitti
 def test_kitti_path_is_the_reanchored_sub_range() -> None:
-    truth = read_kitti_file(KITTI_DIR / "04.txt")
+    truth = read_kitti_file(kitti_gt.pose_file("04"))
     path = kitti_path("04", 50, 30)
     expected = np.linalg.inv(truth[50]) @ truth[50:80]
     np.testing.assert_allclose(path.poses, expected, atol=1e-9)
@@ -46,7 +43,6 @@ def test_kitti_path_is_the_reanchored_sub_range() -> None:
     np.testing.assert_allclose(np.diff(path.times_s), 1.0 / FRAME_RATE_HZ)
 
 
-@needs_kitti
 def test_written_kitti_poses_equal_the_trajectory(tmp_path: Path) -> None:
     """poses/NN.txt of a KITTI-path sequence == the re-anchored sub-range, to 1e-6."""
     config = SynthConfig(
@@ -61,13 +57,12 @@ def test_written_kitti_poses_equal_the_trajectory(tmp_path: Path) -> None:
     )
     write_dataset(config, "kitti", tmp_path)
     for name, source in (("00", "04"), ("01", "07")):
-        truth = read_kitti_file(KITTI_DIR / f"{source}.txt")
+        truth = read_kitti_file(kitti_gt.pose_file(source))
         expected = np.linalg.inv(truth[20]) @ truth[20:24]
         written = read_kitti_file(tmp_path / "poses" / f"{name}.txt")
         np.testing.assert_allclose(written[:, :3, :], expected[:, :3, :], rtol=0, atol=1e-6)
 
 
-@needs_kitti
 def test_frames_beyond_a_kitti_trajectory_are_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"04 has 271 poses"):
         kitti_path("04", 250, 30)
@@ -75,6 +70,18 @@ def test_frames_beyond_a_kitti_trajectory_are_a_clear_error(tmp_path: Path) -> N
     with pytest.raises(ValueError, match=r"\[200, 300\)"):
         write_dataset(config, "kitti", tmp_path / "never")
     assert not (tmp_path / "never").exists(), "checked before anything is written"
+
+
+def test_shipped_poses_by_default_and_a_plain_kitti_folder_by_override(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv(KITTI_POSES_ENV, raising=False)
+    assert default_kitti_poses_dir() == kitti_gt.POSES_DIR
+    shipped = kitti_path("04", 10, 20)
+    # A user's real KITTI folder holds plain NN.txt files.
+    (tmp_path / "04.txt").write_text(kitti_gt.read_text(kitti_gt.pose_file("04")))
+    monkeypatch.setenv(KITTI_POSES_ENV, str(tmp_path))
+    np.testing.assert_array_equal(kitti_path("04", 10, 20).poses, shipped.poses)
 
 
 def test_missing_kitti_poses_name_the_folder(
@@ -125,8 +132,6 @@ def test_same_seed_same_path_and_sequences_differ() -> None:
 
 @pytest.mark.parametrize("source", ["procedural", "kitti"])
 def test_camera_rides_1_65_m_above_the_road(source: str) -> None:
-    if source == "kitti" and not (KITTI_DIR / "00.txt").is_file():
-        pytest.skip("KITTI poses not found")
     path = (
         procedural_path(300, np.random.default_rng(5))
         if source == "procedural"

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ingest import kitti_gt
 from jobs.evaluate import main
 from pipeline.metrics import ALIGN_DESCRIPTIONS
 
@@ -20,17 +21,15 @@ REQUIRED_KEYS = {
 }  # fmt: skip
 
 
-def paths(kitti_odometry: Path, sequence: str) -> tuple[Path, Path]:
+def paths(sequence: str) -> tuple[Path, Path]:
     return (
-        kitti_odometry / "poses" / f"{sequence}.txt",
-        kitti_odometry / "example_metric" / f"{sequence}.txt",
+        kitti_gt.pose_file(sequence),
+        kitti_gt.example_estimate_file(sequence),
     )
 
 
-def test_json_has_the_devkit_numbers(
-    kitti_odometry: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    gt, est = paths(kitti_odometry, "09")
+def test_json_has_the_devkit_numbers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    gt, est = paths("09")
     out = tmp_path / "09.json"
     assert main(["--gt", str(gt), "--est", str(est), "--json", str(out)]) == 0
     result = json.loads(out.read_text())
@@ -50,9 +49,9 @@ def test_json_has_the_devkit_numbers(
 
 @pytest.mark.parametrize("mode", sorted(ALIGN_DESCRIPTIONS))
 def test_each_alignment_is_named(
-    kitti_odometry: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], mode: str
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], mode: str
 ) -> None:
-    gt, est = paths(kitti_odometry, "10")
+    gt, est = paths("10")
     out = tmp_path / "10.json"
     assert main(["--gt", str(gt), "--est", str(est), "--align", mode, "--json", str(out)]) == 0
     result = json.loads(out.read_text())
@@ -61,9 +60,9 @@ def test_each_alignment_is_named(
     assert ALIGN_DESCRIPTIONS[mode] in capsys.readouterr().out
 
 
-def test_tum_estimate_with_times(kitti_odometry: Path, tmp_path: Path) -> None:
+def test_tum_estimate_with_times(tmp_path: Path) -> None:
     # GT 04 written as TUM at 10 Hz and matched back by timestamp: every frame, zero drift.
-    gt = kitti_odometry / "poses" / "04.txt"
+    gt = kitti_gt.pose_file("04")
     rows = np.loadtxt(gt).reshape(-1, 3, 4)
     times = 0.1 * np.arange(len(rows))
     (tmp_path / "times.txt").write_text("".join(f"{t:.6e}\n" for t in times))
@@ -83,9 +82,9 @@ def test_tum_estimate_with_times(kitti_odometry: Path, tmp_path: Path) -> None:
     assert result["ate_se3_rmse"] < 1e-6
 
 
-def test_partial_13_column_estimate(kitti_odometry: Path, tmp_path: Path) -> None:
-    gt, est = paths(kitti_odometry, "10")
-    lines = est.read_text().splitlines()
+def test_partial_13_column_estimate(tmp_path: Path) -> None:
+    gt, est = paths("10")
+    lines = kitti_gt.read_text(est).splitlines()
     kept = [f"{i} {line}" for i, line in enumerate(lines) if i % 100 != 50]  # drop 12 frames
     (tmp_path / "partial.txt").write_text("\n".join(kept) + "\n")
     out = tmp_path / "p.json"
@@ -95,18 +94,16 @@ def test_partial_13_column_estimate(kitti_odometry: Path, tmp_path: Path) -> Non
     assert 0 < result["segments"] < 464
 
 
-def test_bad_file_is_a_clear_error(
-    kitti_odometry: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    gt, _ = paths(kitti_odometry, "10")
+def test_bad_file_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    gt, _ = paths("10")
     bad = tmp_path / "bad.txt"
     bad.write_text("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n")
     assert main(["--gt", str(gt), "--est", str(bad)]) == 2
     assert f"{bad}:2: 11 numbers" in capsys.readouterr().err
 
 
-def test_runs_as_a_script_and_plots(kitti_odometry: Path, tmp_path: Path) -> None:
-    gt, est = paths(kitti_odometry, "10")
+def test_runs_as_a_script_and_plots(tmp_path: Path) -> None:
+    gt, est = paths("10")
     plot = tmp_path / "10.png"
     command = [sys.executable, "jobs/evaluate.py", "--gt", str(gt), "--est", str(est)]
     done = subprocess.run(

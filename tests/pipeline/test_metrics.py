@@ -1,7 +1,7 @@
 """Odometry and depth metrics against hand arithmetic and the official devkit's numbers.
 
 Golden values come only from hand arithmetic (derived in the comments) or from
-``shared/data/kitti_odometry/README.md``, which lists the official KITTI devkit's output
+``ingest/kitti_gt/README.md``, which lists the official KITTI devkit's output
 (``evaluate_odometry.cpp``, unmodified) and the published snippet / Sim(3) ATE of the
 ``example_metric`` trajectories.
 """
@@ -9,11 +9,11 @@ Golden values come only from hand arithmetic (derived in the comments) or from
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from ingest import kitti_gt
 from pipeline.metrics import (
     SEGMENT_LENGTHS_M,
     absolute_trajectory_error,
@@ -61,9 +61,9 @@ def with_similarity(poses: np.ndarray, R: np.ndarray, t: np.ndarray, scale: floa
     return out
 
 
-def load(kitti_odometry: Path, sequence: str) -> tuple[np.ndarray, np.ndarray]:
-    gt = read_trajectory(kitti_odometry / "poses" / f"{sequence}.txt").poses
-    est = read_trajectory(kitti_odometry / "example_metric" / f"{sequence}.txt").poses
+def load(sequence: str) -> tuple[np.ndarray, np.ndarray]:
+    gt = read_trajectory(kitti_gt.pose_file(sequence)).poses
+    est = read_trajectory(kitti_gt.example_estimate_file(sequence)).poses
     return gt, est
 
 
@@ -122,9 +122,9 @@ def test_rotation_drift_gives_its_r_rel() -> None:
 
 
 @pytest.mark.parametrize(("sequence", "segments"), [("00", 3283), ("09", 958), ("10", 464)])
-def test_ground_truth_against_itself(kitti_odometry: Path, sequence: str, segments: int) -> None:
+def test_ground_truth_against_itself(sequence: str, segments: int) -> None:
     # Segment counts from the data README (devkit output).
-    gt = read_trajectory(kitti_odometry / "poses" / f"{sequence}.txt").poses
+    gt = read_trajectory(kitti_gt.pose_file(sequence)).poses
     report = evaluate_odometry(gt, gt)
     assert report.drift.segments == segments
     assert sum(d.segments for d in report.per_length.values()) == segments
@@ -142,9 +142,9 @@ EXAMPLE_METRIC = {
 
 
 @pytest.mark.parametrize("sequence", sorted(EXAMPLE_METRIC))
-def test_example_metric_reproduces_the_devkit(kitti_odometry: Path, sequence: str) -> None:
+def test_example_metric_reproduces_the_devkit(sequence: str) -> None:
     t_rel, r_rel, segments, m5, s5, m3, s3, snippets5, sim3 = EXAMPLE_METRIC[sequence]
-    report = evaluate_odometry(*load(kitti_odometry, sequence))
+    report = evaluate_odometry(*load(sequence))
     # 1e-4 relative: the README prints 6 decimals; the devkit sums in float32.
     assert report.drift.t_rel == pytest.approx(t_rel, rel=1e-4)
     assert report.drift.r_rel == pytest.approx(r_rel, rel=1e-4)
@@ -169,8 +169,8 @@ def test_missing_frames_skip_their_segments() -> None:
 # Alignment ---------------------------------------------------------------------------------
 
 
-def test_global_scale_alignment_recovers_the_scale(kitti_odometry: Path) -> None:
-    gt = read_trajectory(kitti_odometry / "poses" / "10.txt").poses
+def test_global_scale_alignment_recovers_the_scale() -> None:
+    gt = read_trajectory(kitti_gt.pose_file("10")).poses
     est = gt.copy()
     est[:, :3, 3] *= 0.37
     report = evaluate_odometry(gt, est, align="scale")
@@ -180,8 +180,8 @@ def test_global_scale_alignment_recovers_the_scale(kitti_odometry: Path) -> None
 
 
 @pytest.mark.parametrize("mode", ["sim3", "se3"])
-def test_umeyama_alignment_undoes_a_similarity(kitti_odometry: Path, mode: str) -> None:
-    gt = read_trajectory(kitti_odometry / "poses" / "10.txt").poses
+def test_umeyama_alignment_undoes_a_similarity(mode: str) -> None:
+    gt = read_trajectory(kitti_gt.pose_file("10")).poses
     scale = 2.5 if mode == "sim3" else 1.0
     est = with_similarity(gt, yaw(0.7), np.array([3.0, -1.0, 8.0]), scale)
     report = evaluate_odometry(gt, est, align=mode)
@@ -219,9 +219,9 @@ def test_snippet_scaling_by_hand() -> None:
     assert alignment.mode == "snippet5" and "snippet" in alignment.description
 
 
-def test_snippet_scaling_undoes_a_constant_step_scale(kitti_odometry: Path) -> None:
+def test_snippet_scaling_undoes_a_constant_step_scale() -> None:
     # Every step scaled by c: every snippet's least-squares scale is exactly 1/c.
-    gt = read_trajectory(kitti_odometry / "poses" / "10.txt").poses
+    gt = read_trajectory(kitti_gt.pose_file("10")).poses
     est = gt.copy()
     est[:, :3, 3] *= 0.2
     report = evaluate_odometry(gt, est, align="snippet5")
@@ -249,18 +249,18 @@ def test_short_snippets_divide_by_their_own_length() -> None:
     np.testing.assert_allclose(snippet_ate_from_positions(gt, est, mask), [0.5])
 
 
-def test_snippet_counts_per_protocol(kitti_odometry: Path) -> None:
+def test_snippet_counts_per_protocol() -> None:
     # 09 has 1591 frames: N - 4 = 1587 five-frame and N - 2 = 1589 three-frame centred
-    # snippets (METHOD.md d.1); monodepth2 starts one at every frame 0..N-2: 1590.
-    gt = read_trajectory(kitti_odometry / "poses" / "09.txt").poses
+    # snippets (docs/method.md d.1); monodepth2 starts one at every frame 0..N-2: 1590.
+    gt = read_trajectory(kitti_gt.pose_file("09")).poses
     assert snippet_ate(gt, gt, 5).snippets == 1587
     assert snippet_ate(gt, gt, 3).snippets == 1589
     assert snippet_ate(gt, gt, 5, protocol="monodepth2").snippets == 1590
     assert snippet_ate(gt, gt, 5, protocol="monodepth2").mean < 1e-12
 
 
-def test_snippet_ate_ignores_global_similarity(kitti_odometry: Path) -> None:
-    gt, est = load(kitti_odometry, "10")
+def test_snippet_ate_ignores_global_similarity() -> None:
+    gt, est = load("10")
     moved = with_similarity(est, yaw(-1.2), np.array([10.0, 0.0, -4.0]), 3.0)
     for protocol in ("sfmlearner", "monodepth2"):
         a = snippet_ate(gt, est, 5, protocol=protocol)
@@ -394,11 +394,11 @@ def test_unknown_modes_are_errors() -> None:
         snippet_ate(gt, gt, 5, protocol="geonet")  # type: ignore[arg-type]
 
 
-def test_zero_motion_scores_the_gt_path_length_not_a_fitted_offset(kitti_odometry: Path) -> None:
+def test_zero_motion_scores_the_gt_path_length_not_a_fitted_offset() -> None:
     # A motionless estimate has no scale to fit: every snippet's error is |g| / n. Rounding
     # residue of inv(T) @ T (~1e-16) must not be scaled up into a constant offset that
     # fits GT (it made the zero-motion baseline look 20-40 % better than it is).
-    gt = read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:200]
+    gt = read_trajectory(kitti_gt.pose_file("09")).poses[:200]
     zero = np.tile(np.eye(4), (len(gt), 1, 1))
     positions = snippet_positions(gt, 5)  # (S, 5, 3) in each snippet's first frame
     expected = np.sqrt(np.sum(positions**2, axis=(1, 2))) / 5
@@ -413,10 +413,8 @@ def test_yaw_angle_is_the_turn_about_the_camera_y_axis() -> None:
     assert yaw_angle(np.stack([yaw(-0.2), yaw(1.0)])) == pytest.approx([-0.2, 1.0])
 
 
-def test_static_pair_shares_tell_a_motion_reader_from_an_image_reader(
-    kitti_odometry: Path,
-) -> None:
-    moving = relative_transforms(read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:300])
+def test_static_pair_shares_tell_a_motion_reader_from_an_image_reader() -> None:
+    moving = relative_transforms(read_trajectory(kitti_gt.pose_file("09")).poses[:300])
     identity = np.tile(np.eye(4), (len(moving), 1, 1))
     # A net that measures motion answers a frame paired with itself with the identity ...
     assert static_pair_shares(identity, moving) == {"static_t_share": 0.0, "static_yaw_share": 0.0}
@@ -432,10 +430,8 @@ def test_static_pair_shares_tell_a_motion_reader_from_an_image_reader(
         static_pair_shares(identity[:-1], moving)
 
 
-def test_motion_correlations_tell_a_motion_follower_from_a_constant_step(
-    kitti_odometry: Path,
-) -> None:
-    gt = read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:600]  # turns, speed changes
+def test_motion_correlations_tell_a_motion_follower_from_a_constant_step() -> None:
+    gt = read_trajectory(kitti_gt.pose_file("09")).poses[:600]  # turns, speed changes
     steps = relative_transforms(gt)  # (599, 4, 4) T_{i+1}_i
     follows = {"yaw_corr": 1.0, "yaw_gain": 1.0, "step_corr": 1.0}
     assert motion_correlations(gt, gt) == pytest.approx(follows)
@@ -462,10 +458,8 @@ def test_motion_correlations_tell_a_motion_follower_from_a_constant_step(
         motion_correlations(gt[:1], gt[:1])
 
 
-def test_stride2_step_ratios_tell_a_motion_reader_from_an_image_reader(
-    kitti_odometry: Path,
-) -> None:
-    gt = read_trajectory(kitti_odometry / "poses" / "09.txt").poses[:300]
+def test_stride2_step_ratios_tell_a_motion_reader_from_an_image_reader() -> None:
+    gt = read_trajectory(kitti_gt.pose_file("09")).poses[:300]
     moving = relative_transforms(gt)  # (299, 4, 4) true T_{t+1}_t
     skip = np.linalg.inv(gt[2:]) @ gt[:-2]  # (298, 4, 4) true T_{t+2}_t
     measured = stride2_step_ratios(skip, moving, gt)

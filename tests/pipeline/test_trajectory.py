@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ingest import kitti_gt
 from pipeline.trajectory import (
     Trajectory,
     TrajectoryFormatError,
@@ -201,9 +202,9 @@ def test_tum_against_kitti_needs_times(tmp_path: Path) -> None:
     assert valid.all()
 
 
-def test_real_ground_truth_reads_with_its_frame_count(kitti_odometry: Path) -> None:
+def test_real_ground_truth_reads_with_its_frame_count() -> None:
     # Frame counts from the data README (00: 4541, 09: 1591).
     for sequence, frames in (("00", 4541), ("09", 1591)):
-        trajectory = read_trajectory(kitti_odometry / "poses" / f"{sequence}.txt")
+        trajectory = read_trajectory(kitti_gt.pose_file(sequence))
         assert len(trajectory) == frames
-    assert len(read_timestamps(kitti_odometry / "times_00.txt")) == 4541
+    assert len(read_timestamps(kitti_gt.TIMES_00)) == 4541

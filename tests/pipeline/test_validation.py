@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,6 +17,7 @@ import pytest
 import torch
 from helpers import make_K, smooth_texture, to_tensor
 
+from ingest import kitti_gt
 from models.sfm import SfMModel
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
@@ -165,8 +165,8 @@ def test_same_frame_indices_in_two_sessions_do_not_mix() -> None:
     np.testing.assert_array_equal(chains["drive_b"][0].gt, gt_b[1:7])
 
 
-def test_real_kitti_poses_chain_exactly(kitti_odometry: Path) -> None:
-    gt = read_trajectory(kitti_odometry / "poses" / "00.txt").poses[:60]
+def test_real_kitti_poses_chain_exactly() -> None:
+    gt = read_trajectory(kitti_gt.pose_file("00")).poses[:60]
     records = merged_shuffled(
         samples_of("00", gt[:30], range(1, 29)), samples_of("00b", gt[30:], range(1, 29))
     )
