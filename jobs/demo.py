@@ -143,7 +143,7 @@ def last_run_id(output: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--scale", type=int, default=1, help="multiplies frames and steps")
     p.add_argument("--keep-ray", action="store_true", help="leave the Ray head running")

@@ -53,7 +53,7 @@ def max_difference(model, paths: dict[str, Path], height: int, width: int) -> di
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--run", required=True, help="mlflow run id or checkpoint folder")
     p.add_argument("--out", required=True, type=Path)

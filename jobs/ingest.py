@@ -74,7 +74,7 @@ def _absolute(location: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="ingest", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--source", required=True, choices=sorted(SOURCES))
     p.add_argument("--input", required=True, help="root folder of the source data")
@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             tracking_uri = tracking.resolve_tracking_uri(args.mlflow_uri)
             # Before Ray starts: an unreachable server fails fast, and a fresh sqlite store is
-            # created once here rather than raced by several processes (ECOSYSTEM #26).
+            # created once here rather than raced by several processes (docs/ecosystem.md #26).
             tracking.init_store(tracking_uri)
         except (ValueError, tracking.TrackingStoreUnreachableError) as error:
             p.error(str(error))
@@ -187,10 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     if todo:
-        if "RAY_ADDRESS" in os.environ:
-            ray.init()
-        else:
-            ray.init(num_cpus=args.workers, include_dashboard=False)
+        from pipeline import ray_cluster
+
+        try:
+            ray_cluster.connect(num_cpus=args.workers)
+        except ray_cluster.RayConnectionError as error:
+            p.error(str(error))
         task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_ingest_one)
         pending = {task.remote(ref, out, options): ref for ref in todo}
         start, frames = time.perf_counter(), 0

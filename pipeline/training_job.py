@@ -10,7 +10,7 @@ train (``pipeline.train_loop.fit``) while a progress line reports from the board
 driver logs the final checkpoints and the exported depth and pose networks as mlflow models.
 
 The Ray run name is stable (the experiment plus a hash of the config, the dataset digest and
-the initial weights): the same command resumes instead of starting over (ECOSYSTEM #2), and
+the initial weights): the same command resumes instead of starting over (docs/ecosystem.md #2), and
 ``--max-steps`` may grow between submissions.
 """
 
@@ -31,7 +31,7 @@ import ray
 import torch
 
 from ingest.schema import CONTEXT_OFFSETS
-from pipeline import tracking
+from pipeline import ray_cluster, tracking
 from pipeline.build import build_sfm_model
 from pipeline.checkpoint import (
     CHECKPOINT_FILE,
@@ -87,7 +87,7 @@ class JobError(ValueError):
 
 def build_parser(stage: str, description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=stage, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     default_shards = DEFAULT_SHARDS[stage]
     p.add_argument(
@@ -323,15 +323,10 @@ def log_final(
 
 def _start_ray(worker_logs: bool) -> bool:
     """Connect to ``$RAY_ADDRESS`` or start an embedded local Ray; True if we started it."""
-    if ray.is_initialized():
-        return False
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init(log_to_driver=worker_logs)
-        return False
-    # Loopback only when the job script set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 before
-    # importing ray (jobs/*.py do; ECOSYSTEM #20).
-    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=worker_logs)
-    return True
+    try:
+        return ray_cluster.connect(num_cpus=os.cpu_count(), log_to_driver=worker_logs)
+    except ray_cluster.RayConnectionError as error:
+        raise JobError(str(error)) from None
 
 
 def say(message: str) -> None:
@@ -430,8 +425,9 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         say(f"mlflow: {'resumed' if resumed else 'new'} run {run_id} in {experiment!r} ({uri})")
         say(f"dashboard: {tracking.dashboard_command(uri)}")
 
-    started_ray = _start_ray(args.worker_logs)
+    started_ray = False
     try:
+        started_ray = _start_ray(args.worker_logs)
         check_cluster(args.workers, args.cpus_per_worker, args.gpus_per_worker)
         job = JobSpec(
             shards=shards,

@@ -71,13 +71,20 @@ def runs_command(pid: int, marker: Sequence[str]) -> bool:
     return all(any(m in part for part in cmdline) for m in marker)
 
 
-def http_ok(url: str, headers: Mapping[str, str] | None = None) -> bool:
+def http_status(url: str, headers: Mapping[str, str] | None = None) -> int | None:
+    """The HTTP status of a GET, or None when nothing answers."""
     request = urllib.request.Request(url, headers=dict(headers or {}))
     try:
         with urllib.request.urlopen(request, timeout=5) as response:
-            return response.status == 200
+            return response.status
+    except urllib.error.HTTPError as error:
+        return error.code
     except (urllib.error.URLError, OSError):
-        return False
+        return None
+
+
+def http_ok(url: str, headers: Mapping[str, str] | None = None) -> bool:
+    return http_status(url, headers) == 200
 
 
 def start(
@@ -124,8 +131,14 @@ def start(
             raise RuntimeError(
                 f"{name} exited with {process.returncode}; see {log_path}" + _tail(log_path)
             )
-        if healthy(state):
-            return state
+        try:
+            if healthy(state):
+                return state
+        except Exception:
+            # A health check that can tell what is wrong (a refused auth token) says so; the
+            # process it started must not outlive the error.
+            stop(state_dir, name, marker=marker, group=group)
+            raise
         time.sleep(POLL_S)
     stop(state_dir, name, marker=marker, group=group)
     raise RuntimeError(
