@@ -33,7 +33,7 @@ import xxhash
 
 from ingest.schema import ShardSample, encode_sample
 
-DEFAULT_MAX_SAMPLES_PER_SHARD = 1000  # ECOSYSTEM.md #12: shards >= world_size x loader workers
+DEFAULT_MAX_SAMPLES_PER_SHARD = 1000  # docs/ecosystem.md #12: shards >= world_size x loader workers
 DEFAULT_MAX_BYTES_PER_SHARD = 1 << 30
 TMP_SUFFIX = ".tmp"
 # Fixed tar header fields: no timestamps or user names of the machine that wrote the shard.

@@ -19,7 +19,7 @@ def prepare_process() -> None:
 
     Without ``RAY_ADDRESS`` a job starts its own Ray, which binds to 127.0.0.1 only when
     ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``; Ray reads that once, when it is first imported
-    (ECOSYSTEM #20). With a cluster address the cluster's own setting applies.
+    (docs/ecosystem.md #20). With a cluster address the cluster's own setting applies.
     """
     if "RAY_ADDRESS" not in os.environ:
         os.environ.setdefault(LOOPBACK_ENV, "0")

@@ -38,7 +38,7 @@ from ingest.synthetic.layouts import JPEG_QUALITY
 
 WIDTH, HEIGHT = 320, 320  # the paper's pre-training size
 QUICK_SESSIONS, FULL_SESSIONS = (2, 80), (6, 150)  # (sessions, frames each)
-NOISY_STD, NOISY_SESSIONS = 2.0, 3  # the "±2 DN" of ECOSYSTEM.md section 3 #31
+NOISY_STD, NOISY_SESSIONS = 2.0, 3  # the "±2 DN" of docs/ecosystem.md #31
 PAYLOAD_SWEEP = (0.0005, 0.001, 0.002, 0.003, 0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05)
 THUMB_SWEEP = (0.005, 0.01, 0.02, 0.03, 0.04, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3)
 PREFILTER_SWEEP = (0.005, 0.01, 0.02, 0.05, None)  # None: no pre-filter

@@ -1,6 +1,6 @@
 """Augmentations of the networks' inputs (never of the images the loss compares).
 
-- Sparsity-inducing noise patches (paper section 3.4, METHOD.md a.6): random square patches of
+- Sparsity-inducing noise patches (paper section 3.4, docs/method.md a.6): random square patches of
   uniform noise covering a random 20-40 % of the image, sides 80-100 px at 320x320, applied to
   the pose net's RGB and depth inputs only. Decisions on the open details:
   - The side range is given for a reference resolution and scaled by

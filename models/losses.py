@@ -1,4 +1,4 @@
-"""The self-supervised objective (paper section 3.3, appendix C; METHOD.md a.5).
+"""The self-supervised objective (paper section 3.3, appendix C; docs/method.md a.5).
 
 - ``ssim``: SSIM with a 3x3 block filter (average pooling, stride 1) on reflection-padded
   images, C1 = 0.01^2, C2 = 0.03^2.

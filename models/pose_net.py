@@ -10,7 +10,7 @@ pose vector ``[tx, ty, tz, rx, ry, rz]`` of ``T_second_first`` (it maps points o
 camera into the later one). Always feeding temporally ordered pairs means the net learns one
 motion direction only (monodepth2); the caller inverts for sources that precede the target.
 
-Decisions the paper leaves open (METHOD.md f.1, f.3), each a constructor argument:
+Decisions the paper leaves open (docs/method.md f.1, f.3), each a constructor argument:
 - ``fusion``: ``"mean"`` (default): each tower predicts a full 6-DoF vector, as the paper
   says, and the two are averaged; this keeps the two towers interchangeable and adds no
   parameters. ``"learned"``: a learned softmax weighting of the two vectors (MLF-VO's late
@@ -161,7 +161,7 @@ DepthInput = Literal["normalized_inv_depth", "sigmoid", "capped_depth"]
 def depth_stream_input(
     disp: torch.Tensor, *, representation: DepthInput, inv_depth: torch.Tensor, depth_cap: float
 ) -> torch.Tensor:
-    """Build the depth tower's input from the depth net's scale-0 prediction (METHOD a.3.2).
+    """Build the depth tower's input from the depth net's scale-0 prediction (docs/method.md a.3.2).
 
     ``normalized_inv_depth`` (default): inverse depth divided by its per-image mean. It is
     scale-free, so the pose net sees geometry rather than the depth net's arbitrary monocular

@@ -1,6 +1,6 @@
 """The SfM model: depth net + pose net + warp + objective for one (t-1, t, t+1) sample.
 
-Data flow (METHOD.md a.1):
+Data flow (docs/method.md a.1):
 1. Depth net on the target at 4 scales; on each context frame at scale 0 only when the pose
    net is two-stream (3 depth passes per sample).
 2. Pose net on temporally ordered pairs. For a context after the target,
@@ -13,7 +13,7 @@ Data flow (METHOD.md a.1):
    to warp the clean context images into the target view with the full-resolution K.
 4. ``models.losses.multiscale_loss``.
 
-``detach_depth_for_pose`` (METHOD.md f.2, open in the paper): True (default) feeds the depth
+``detach_depth_for_pose`` (docs/method.md f.2, open in the paper): True (default) feeds the depth
 tower a detached depth, so the depth net learns only from what the warp says about geometry
 and cannot be shaped into a side channel for the pose net; it also lets the context-frame
 depth passes run without an autograd graph, a third of the depth net's activation memory.

@@ -38,7 +38,7 @@ class DataConfig:
 class DepthNetConfig:
     width_mult: float = 1.0  # channel multiplier; 1.0 is the paper's DispNet
     group_norm: bool = False  # GroupNorm after every conv (packnet) or none (the paper's DispNet)
-    disp_mapping: Literal["minmax", "sfmlearner"] = "minmax"  # sigmoid -> depth (METHOD a.2)
+    disp_mapping: Literal["minmax", "sfmlearner"] = "minmax"  # sigmoid -> depth, docs/method.md a.2
     min_depth: float = 0.1  # monodepth2's range; bounds depth for the minmax mapping
     max_depth: float = 100.0
 
@@ -48,7 +48,7 @@ class PoseNetConfig:
     two_stream: bool = True  # RGB + depth towers (paper); False is the RGB-only ablation
     fusion: Literal["mean", "learned", "concat"] = "mean"  # open in the paper, see pose_net
     depth_input: Literal["normalized_inv_depth", "sigmoid", "capped_depth"] = (
-        "normalized_inv_depth"  # depth tower input (METHOD a.3.2)
+        "normalized_inv_depth"  # depth tower input (docs/method.md a.3.2)
     )
     depth_cap: float = 80.0  # only for depth_input = capped_depth, network depth units
     detach_depth: bool = True  # stop pose-loss gradients into the depth net (models.sfm)
@@ -82,7 +82,7 @@ class NoisePatchConfig:
     coverage: tuple[float, float] = (0.2, 0.4)  # share of the image, paper section 4.2
     side_px: tuple[int, int] = (80, 100)  # square side at reference_size, paper section 4.2
     reference_size: int = 320  # resolution the side range refers to (scaled by area)
-    probability: float = 1.0  # per frame (per pair unless independent); METHOD a.6 step 5
+    probability: float = 1.0  # per frame (per pair unless independent); docs/method.md a.6 step 5
     # The two frames of a pose-net pair: masks and noise drawn per frame ("independent"), one
     # mask for both ("same_pixels"), or the same patches on both ("same_noise"); see
     # models.augment.

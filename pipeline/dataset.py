@@ -1,6 +1,6 @@
 """Training batches from ingest's webdataset shards, decoded off the training thread.
 
-Distributed contract (ECOSYSTEM.md #10-#15): every rank reads a disjoint share of the shards
+Distributed contract (docs/ecosystem.md #10-#15): every rank reads a disjoint share of the shards
 (rank r takes shards r, r + world, ...) and resamples it with replacement, so the stream never
 runs dry, and ``with_epoch`` cuts it to exactly ``num_batches`` batches per rank per epoch.
 All ranks therefore take the same number of steps whatever the shard sizes, which DDP needs
@@ -222,7 +222,7 @@ def make_val_loader(
 ) -> wds.DataPipeline:
     """An exact, ordered pass over the first ``max_samples`` samples of ``urls``.
 
-    No resampling and no shuffling (ECOSYSTEM #11: never resample an evaluation), decoded in
+    No resampling and no shuffling (docs/ecosystem.md #11: never resample an evaluation), decoded in
     the calling process: validation runs on rank 0 only and reads few samples. Batches follow
     ``collate_with_truth``; the last one may be short.
     """

@@ -6,7 +6,7 @@ training shards). They are decoded at the network size, and the pose net predict
 consecutive pair (``pipeline.inference.predict_sequence``). The
 chained trajectory is scored by ``pipeline.metrics.evaluate_odometry`` three times, with the
 alignments the paper's numbers need: none (snippet ATE aligns per snippet by itself), the
-iterative 5-frame snippet scaling (METHOD.md d.2) and one global scale. Frames with GT depth
+iterative 5-frame snippet scaling (docs/method.md d.2) and one global scale. Frames with GT depth
 also get Eigen's depth metrics on the predicted depth (median scaled).
 """
 

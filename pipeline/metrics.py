@@ -8,7 +8,7 @@ Conventions:
   TUM files may miss frames); a segment, snippet or pair is used only if all its frames are
   valid. Predicted relative transforms ``T_{i+1}_i`` are chained first
   (``pipeline.trajectory.chain_relative_transforms``).
-- ``evaluate_odometry`` runs everything in the order of METHOD.md d.2: both trajectories are
+- ``evaluate_odometry`` runs everything in the order of docs/method.md d.2: both trajectories are
   expressed in their first (common) frame, ``P <- P_0^-1 P``; the estimate is aligned by the
   chosen ``ALIGN_MODES`` mode; the devkit drift (t_rel, r_rel) and RPE use the aligned
   estimate. ATE is reported after the chosen alignment and, always, after SE(3) and Sim(3)
@@ -27,7 +27,7 @@ Where each protocol comes from:
   values (the devkit's own output) carry that quantisation. Only the final mean is taken in
   float64 (the devkit sums in float32); that reproduces the README's devkit values to all
   six printed decimals.
-- Snippet ATE (SfMLearner ``compute_ate``, METHOD.md d.1): centred n-frame snippets, each
+- Snippet ATE (SfMLearner ``compute_ate``, docs/method.md d.1): centred n-frame snippets, each
   expressed in its first frame, least-squares scale per snippet, error
   ``sqrt(sum ||s p - g||^2) / n``: the L2 norm divided by n, **not** by sqrt(n) (not an
   RMSE), kept for comparability with the published numbers. ``protocol="monodepth2"`` chains
@@ -36,7 +36,7 @@ Where each protocol comes from:
 - ATE/RPE as evo: ATE = RMSE of position differences after Umeyama alignment of the
   positions; RPE = per consecutive-frame pair, ``E = (Q_i^-1 Q_{i+1})^-1 (P_i^-1 P_{i+1})``,
   translation norm in metres and rotation angle in degrees, with evo's statistics.
-- Eigen depth (METHOD.md d.3, monodepth2 ``evaluate_depth.py``): ``depth_errors``.
+- Eigen depth (docs/method.md d.3, monodepth2 ``evaluate_depth.py``): ``depth_errors``.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ STRAIGHT_AHEAD_STEP = np.array(
 )
 SnippetProtocol = Literal["sfmlearner", "monodepth2"]
 SNIPPET_PROTOCOLS: tuple[SnippetProtocol, ...] = ("sfmlearner", "monodepth2")
-# Zhan's iterative scaling (METHOD.md d.2) uses 5-frame snippets, as the SfMLearner ATE.
+# Zhan's iterative scaling (docs/method.md d.2) uses 5-frame snippets, as the SfMLearner ATE.
 SCALING_SNIPPET_FRAMES = 5
 
 AlignMode = Literal["none", "scale", "se3", "sim3", "snippet5"]
@@ -367,7 +367,7 @@ def snippet_positions(poses: np.ndarray, num_frames: int) -> np.ndarray:
 
 
 def snippet_scaled_trajectory(gt: np.ndarray, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Iterative 5-frame snippet scaling (Zhan's ``get_sfmlearner_result.py``, METHOD.md d.2).
+    """Iterative 5-frame snippet scaling (Zhan's ``get_sfmlearner_result.py``, docs/method.md d.2).
 
     For every start k the 5-frame snippets of both trajectories, each in frame k, give a
     least-squares scale s_k; step k -> k+1 of the estimate is multiplied by s_k and chained;
@@ -411,7 +411,7 @@ class Alignment:
 def align_trajectory(
     gt: np.ndarray, est: np.ndarray, mode: AlignMode, valid: np.ndarray | None = None
 ) -> tuple[np.ndarray, Alignment]:
-    """Align an estimate to GT for the drift metrics (METHOD.md d.2 step 3).
+    """Align an estimate to GT for the drift metrics (docs/method.md d.2 step 3).
 
     Both are expected in their first common frame already (``evaluate_odometry`` does that).
     t_rel / r_rel are unchanged by a rigid map of the world frame, so ``se3`` matters only for
@@ -607,7 +607,7 @@ def snippet_ate_from_positions(
 
     The estimate is translated onto GT's first position, scaled by the least-squares
     ``s = sum g.p / sum p.p``, and the error is ``sqrt(sum_k ||s p_k - g_k||^2) / n``: divided
-    by the number of frames n, not by sqrt(n) (METHOD.md d.1 step 4).
+    by the number of frames n, not by sqrt(n) (docs/method.md d.1 step 4).
 
     Args:
         gt_xyz, est_xyz: (S, n, 3) positions of each snippet (usually in its first frame).
@@ -665,7 +665,7 @@ def snippet_ate(
     protocol: SnippetProtocol = "sfmlearner",
     valid: np.ndarray | None = None,
 ) -> SnippetATE:
-    """Snippet ATE of a full trajectory (METHOD.md d.1).
+    """Snippet ATE of a full trajectory (docs/method.md d.1).
 
     ``sfmlearner`` (default, parity with the published numbers): the N-n+1 full centred
     snippets, each expressed in its first frame. ``monodepth2``: N-1 chained snippets,
@@ -922,7 +922,7 @@ def depth_errors(
     garg_crop: bool = True,
     median_scaling: bool = True,
 ) -> tuple[dict[str, float], float]:
-    """Eigen's depth errors of one image (METHOD.md d.3, monodepth2 ``compute_errors``).
+    """Eigen's depth errors of one image (docs/method.md d.3, monodepth2 ``compute_errors``).
 
     Valid pixels: ``min_depth < gt < max_depth`` (GT 0 = no value) inside the Garg crop. The
     prediction is median-scaled on them (``median(gt) / median(pred)``), then clamped to

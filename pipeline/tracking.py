@@ -7,7 +7,7 @@ through a :class:`Tracker` (or a :class:`NullTracker` for ``--no-mlflow``).
 The embedded default store is an absolute sqlite database under ``<repo>/data/mlflow/``
 (git-ignored), with artifacts beside it. Never ``./mlruns``: the file store raises in
 mlflow 3.18, and mlflow's own default ``sqlite:///mlflow.db`` is relative to the CWD, which is
-temporary in a Ray job (ECOSYSTEM #25).
+temporary in a Ray job (docs/ecosystem.md #25).
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def default_tracking_uri() -> str:
 
     Raises:
         ValueError: the code runs from a Ray job's temporary working_dir copy, where the
-            embedded store would be deleted with the job (ECOSYSTEM #22).
+            embedded store would be deleted with the job (docs/ecosystem.md #22).
     """
     if RAY_WORKING_DIR_MARKER in DEFAULT_STORE_DIR.parts:
         raise ValueError(
@@ -97,7 +97,7 @@ def resolve_tracking_uri(explicit: str | None = None) -> str:
     """``explicit``, else ``$MLFLOW_TRACKING_URI``, else the embedded default store.
 
     A relative sqlite path is made absolute against the current directory now, because a Ray
-    job's CWD is temporary (ECOSYSTEM #25). File-store locations are refused: mlflow 3.18
+    job's CWD is temporary (docs/ecosystem.md #25). File-store locations are refused: mlflow 3.18
     raises on them anyway, later and less clearly.
     """
     uri = explicit or os.environ.get(TRACKING_URI_ENV) or default_tracking_uri()
@@ -135,8 +135,8 @@ def init_store(uri: str) -> None:
     """Make the store usable: run once on the driver, before any worker starts.
 
     A fresh sqlite database races on its schema migration when several processes create it
-    at once (ECOSYSTEM #26), so the driver creates it (and its folder) first. A server is only
-    health-checked, with a short timeout, so a wrong URI fails before Ray starts.
+    at once (docs/ecosystem.md #26), so the driver creates it (and its folder) first. A server
+    is only health-checked, with a short timeout, so a wrong URI fails before Ray starts.
     """
     if urlparse(uri).scheme in HTTP_SCHEMES:
         _check_server(uri)
@@ -174,8 +174,9 @@ def get_or_create_experiment(name: str, uri: str) -> str:
     model-training experiment so that the dashboard opens on its runs and charts.
 
     On a sqlite store the artifact location is given explicitly, ``<db dir>/artifacts/<name>``:
-    mlflow's default is ``./mlruns/<id>`` under the CWD at creation (ECOSYSTEM #27). Names that
-    sanitise alike share a folder, which is harmless: runs nest under their unique ids.
+    mlflow's default is ``./mlruns/<id>`` under the CWD at creation (docs/ecosystem.md #27).
+    Names that sanitise alike share a folder, which is harmless: runs nest under their unique
+    ids.
     """
     client = MlflowClient(tracking_uri=uri)
     experiment = client.get_experiment_by_name(name)
@@ -265,11 +266,11 @@ def _now_ms() -> int:
 
 
 class Tracker:
-    """One mlflow run, written by a single process (the driver or rank 0; ECOSYSTEM #26).
+    """One mlflow run, written by a single process (the driver or rank 0; docs/ecosystem.md #26).
 
     ``log_metrics`` never logs a (key, step) twice: it remembers the last step per key, seeded
     from the store on :meth:`resume`, so a retry after a failure restart does not duplicate
-    the steps it had already logged (ECOSYSTEM #3).
+    the steps it had already logged (docs/ecosystem.md #3).
     """
 
     def __init__(self, uri: str) -> None:
@@ -353,7 +354,7 @@ class Tracker:
         """Log ``module`` as an mlflow pytorch model (``torch.export`` program); returns its URI.
 
         ``input_example`` (numpy arrays with a batch of at least 2, so the batch dimension
-        stays dynamic) is required by the pt2 format (ECOSYSTEM #28) and stored with the
+        stays dynamic) is required by the pt2 format (docs/ecosystem.md #28) and stored with the
         model. ``requirements`` are pinned explicitly: torch's local ``+cpu`` label would
         otherwise produce an unresolvable requirement.
         """

@@ -3,11 +3,11 @@
 ``fit(cfg, job)`` runs ``train_loop_per_worker`` on ``job.workers`` Ray Train workers
 (gloo on CPU, NCCL on GPU, chosen by Ray from ``use_gpu``). Each worker reads its disjoint
 share of the shards for exactly ``steps_per_epoch`` steps per epoch (``pipeline.dataset``),
-so every rank calls ``ray.train.report`` on the same schedule (ECOSYSTEM #4), and rank 0 alone
-attaches checkpoints. A stable run name under a fixed storage path makes a resubmitted job
-resume from its last checkpoint (ECOSYSTEM #2); ``FailureConfig`` restarts killed workers from
-it. ``train_step`` is the optimisation step, testable without Ray. This is the only module that
-imports ``ray.train``.
+so every rank calls ``ray.train.report`` on the same schedule (docs/ecosystem.md #4), and rank 0
+alone attaches checkpoints. A stable run name under a fixed storage path makes a resubmitted
+job resume from its last checkpoint (docs/ecosystem.md #2); ``FailureConfig`` restarts killed
+workers from it. ``train_step`` is the optimisation step, testable without Ray. This is the
+only module that imports ``ray.train``.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ from pipeline.tracking import NullTracker, Tracker
 from pipeline.validation import sample_panel, validate
 
 # A collective that never completes fails after this long instead of Ray's 30 minutes
-# (ECOSYSTEM #8).
+# (docs/ecosystem.md #8).
 COLLECTIVE_TIMEOUT_S = 300
 # Gradients live in DDP's communication buckets (no copy in and out per step), and the graph
 # is the same every step (static), which lets DDP skip its per-step unused-parameter search.
@@ -291,7 +291,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
     Rank 0 is the only mlflow writer (loss terms, learning rates, timings every
     ``schedule.log_every`` steps, a sample panel every ``image_every``, validation at every
     checkpoint); ``Tracker`` skips steps the run already has, so a restart after a failure
-    never logs a step twice (ECOSYSTEM #3). Every rank posts its step to the progress board.
+    never logs a step twice (docs/ecosystem.md #3). Every rank posts its step to the progress board.
     With ``optim.weight_average_decay`` > 0 rank 0 also keeps the weight average
     (``pipeline.averaging``, ~4 ms a step on the ``cpu`` preset): validation scores it, and
     checkpoints carry it. The sample panels show the trained weights, which are the ones

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 # Every Ray the tests start stays on 127.0.0.1. Ray reads this once, when first imported,
-# and conftest is imported before any test module (ECOSYSTEM #20).
+# and conftest is imported before any test module (docs/ecosystem.md #20).
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 # The processes the tests start (Ray's raylet and workers, job subprocesses and their

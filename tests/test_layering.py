@@ -1,4 +1,10 @@
-"""Import rules of STYLE.md section 3.3, checked on the source with ast (no imports run)."""
+"""Import rules between the packages, checked on the source with ast (no imports run).
+
+Why: ``models/`` and ``ingest/`` import no Ray, no mlflow, not each other and nothing above them
+(``ingest/`` not even torch), so their tests start in milliseconds without a cluster and the
+networks can be reused on their own, in a notebook say. Ray Train and mlflow each have a single
+home module in ``pipeline/``, and nothing imports ``jobs/``.
+"""
 
 from __future__ import annotations
 

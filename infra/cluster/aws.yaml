@@ -11,7 +11,7 @@
 # (/home/ray/twostream), where `ray start` runs inside the container.
 cluster_name: twostream
 
-# Ray 2.61 has token auth on by default (ECOSYSTEM #19): `ray up` ships the local token
+# Ray 2.61 has token auth on by default (docs/ecosystem.md #19): `ray up` ships the local token
 # (~/.ray/auth_token, RAY_AUTH_TOKEN or RAY_AUTH_TOKEN_PATH) to the head, which passes it on.
 auth_mode: token
 
@@ -36,7 +36,7 @@ docker:
     - --ulimit nofile=65536:65536
     - --volume=/data:/data # the EFS mount of initialization_commands
     - --env=MLFLOW_TRACKING_URI=http://mlflow.internal.example:5000 # fill in: infra/mlflow
-  # Ray's object store lives in /dev/shm (ECOSYSTEM #23): about 30 % of each node's memory
+  # Ray's object store lives in /dev/shm (docs/ecosystem.md #23): about 30 % of each node's memory
   # (m6i.2xlarge: 32 GiB, g5.12xlarge: 192 GiB). Given here, it also turns off the launcher's
   # own shm-size guess.
   head_run_options:

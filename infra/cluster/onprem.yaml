@@ -31,7 +31,8 @@ docker:
   container_name: ray_container
   pull_before_run: true
   run_options:
-    # Ray's object store lives in /dev/shm (ECOSYSTEM #23): about 30 % of the machine's memory.
+    # Ray's object store lives in /dev/shm (docs/ecosystem.md #23): about 30 % of the
+    # machine's memory.
     - --shm-size=60g # fill in for your machines
     - --ulimit nofile=65536:65536
     - --volume=/data:/data

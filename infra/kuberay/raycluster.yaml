@@ -16,10 +16,11 @@ metadata:
     app.kubernetes.io/part-of: twostream
 spec:
   rayVersion: "2.61.0" # must match the images' Ray (pyproject.toml pins ray==2.61.0)
-  # Ray 2.61 turns token auth on by default (ECOSYSTEM #19). With authOptions KubeRay generates a
-  # Secret holding the token (named after the cluster, key auth_token) and sets RAY_AUTH_MODE and
-  # RAY_AUTH_TOKEN in every Ray container. KubeRay >= 1.6 also takes `secretName: <your Secret>`
-  # here (in the v1.6.2 API reference), for a token that outlives the cluster.
+  # Ray 2.61 turns token auth on by default (docs/ecosystem.md #19). With authOptions KubeRay
+  # generates a Secret holding the token (named after the cluster, key auth_token) and sets
+  # RAY_AUTH_MODE and RAY_AUTH_TOKEN in every Ray container. KubeRay >= 1.6 also takes
+  # `secretName: <your Secret>` here (in the v1.6.2 API reference), for a token that outlives
+  # the cluster.
   authOptions:
     mode: token
   headGroupSpec:
@@ -64,8 +65,8 @@ spec:
               - {name: data, mountPath: /data} # drivers read summary.json, write run state
         volumes:
           # Ray's object store lives in /dev/shm (30 % of the pod's memory by default); a
-          # container's default 64 MiB makes Ray spill to /tmp (ECOSYSTEM #23). Memory-backed
-          # emptyDir usage counts against the container's memory limit.
+          # container's default 64 MiB makes Ray spill to /tmp (docs/ecosystem.md #23).
+          # Memory-backed emptyDir usage counts against the container's memory limit.
           - name: dshm
             emptyDir: {medium: Memory, sizeLimit: 8Gi}
           - name: data

@@ -83,7 +83,7 @@ spec:
                 - {name: dshm, mountPath: /dev/shm}
                 - {name: data, mountPath: /data}
           volumes:
-            - name: dshm # Ray's object store (ECOSYSTEM #23)
+            - name: dshm # Ray's object store (docs/ecosystem.md #23)
               emptyDir: {medium: Memory, sizeLimit: 8Gi}
             - name: data
               persistentVolumeClaim: {claimName: twostream-data}

@@ -5,8 +5,8 @@
 #   /data/runs/<run name>/   Ray Train checkpoints (--storage); a resubmitted job resumes here
 #
 # A ReadWriteMany file system (EFS, Filestore, Azure Files, CephFS, NFS...): Ray Train writes
-# checkpoints to a path that all nodes share (ECOSYSTEM #7), and every rank reads its own shards
-# (which could also live in s3://, see infra/README.md).
+# checkpoints to a path that all nodes share (docs/ecosystem.md #7), and every rank reads its
+# own shards (which could also live in s3://, see infra/README.md).
 apiVersion: v1
 kind: Namespace
 metadata:

@@ -8,7 +8,7 @@ A sqlite backend (``<store>/mlflow.db``, created and migrated by the server itse
 answers) and an artifact store on disk (``<store>/artifacts``) served through the server
 (``--artifacts-destination``: clients upload over HTTP, new experiments get
 ``mlflow-artifacts:/`` locations), both under ``data/mlflow-server/`` by default. ``start`` waits
-for ``/health`` (the server takes about 20 s to come up on 2 cores; ECOSYSTEM #30) and is
+for ``/health`` (the server takes about 20 s to come up on 2 cores; docs/ecosystem.md #30) and is
 idempotent; ``stop`` stops only the server it started (its process group: the server's
 workers). The same jobs use it unchanged through ``MLFLOW_TRACKING_URI``.
 """

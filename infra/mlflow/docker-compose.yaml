@@ -1,11 +1,12 @@
 # An mlflow 3.18.0 tracking server for a cluster on VMs or your own machines: Postgres for runs
 # and metrics, artifacts in S3 (or any S3-compatible store) through the server, and the schema
-# migrated once by `mlflow db upgrade` before the server starts (ECOSYSTEM #26: a fresh database
-# migrated by several processes at once fails).
+# migrated once by `mlflow db upgrade` before the server starts (docs/ecosystem.md #26: a fresh
+# database migrated by several processes at once fails).
 #
 #   cd infra/mlflow && cp .env.example .env      # fill in; .env holds passwords: never commit it
 #   docker compose up -d
-#   docker compose logs -f mlflow                # about 20 s to answer /health (ECOSYSTEM #30)
+#   docker compose logs -f mlflow                # /health answers after about 20 s
+#                                                # (docs/ecosystem.md #30)
 #
 # Clients: MLFLOW_TRACKING_URI=http://<this host>:5000. They upload artifacts to the server
 # (experiments get mlflow-artifacts:/ locations), so only the server needs S3 credentials.

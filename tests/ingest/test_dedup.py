@@ -136,7 +136,7 @@ def _street(rng: np.random.Generator) -> np.ndarray:
 
     Statistically the same everywhere, like asphalt and facades: sliding over it changes the
     JPEG payload size about as little as sensor noise does, which is the paper rule's
-    weakness (ECOSYSTEM.md section 3 #31).
+    weakness (docs/ecosystem.md #31).
     """
     ys, xs = np.arange(SIZE)[:, None], np.arange(3 * SIZE)[None, :]
     image = np.zeros((SIZE, 3 * SIZE))

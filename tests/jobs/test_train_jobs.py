@@ -75,7 +75,7 @@ def _ingest(root: Path, layout: str, source: str, val: str, sequences: int) -> P
         layout,
         root / "src",
     )
-    # 12 samples per session in shards of 5, 5 and 2: uneven on purpose (ECOSYSTEM #11).
+    # 12 samples per session in shards of 5, 5 and 2: uneven on purpose (docs/ecosystem.md #11).
     options = IngestOptions(max_samples_per_shard=5, val_fraction=0.0, val_sessions=(val,))
     ingest_sequential(source, root / "src", str(root / "shards"), options)
     return root / "shards"

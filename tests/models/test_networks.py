@@ -32,7 +32,7 @@ def test_dispnet_scales_at_paper_and_kitti_sizes(height: int, width: int) -> Non
 
 
 def test_dispnet_parameter_count_matches_the_spec_table() -> None:
-    # Count written out from METHOD.md a.2 (not from our code): encoder stages conv(k, in, w)
+    # Count written out from docs/method.md a.2 (not from our code): encoder stages conv(k, in, w)
     # + conv(k, w, w); decoder upconv 3x3 + iconv 3x3 over [upconv, skip, upsampled disp];
     # 3x3 heads on iconv4..1. A wrong width, kernel or skip shows up here.
     def conv(k: int, cin: int, cout: int) -> int:

@@ -1,7 +1,7 @@
 # `mlflow db upgrade` once, before the server starts: it creates the schema in an empty database
 # or migrates it after an mlflow upgrade. The server itself refuses an out-of-date schema
 # ("Detected out-of-date database schema"), and several processes initialising one fresh
-# database at once fail (ECOSYSTEM #26), so the schema is never left to the server pods.
+# database at once fail (docs/ecosystem.md #26), so the schema is never left to the server pods.
 #
 # Jobs are immutable: to run it again (a new mlflow version), delete it first:
 #   kubectl -n mlops delete job mlflow-db-upgrade --ignore-not-found

@@ -64,7 +64,7 @@ spec:
             - name: http
               containerPort: 5000
           # /health is exempt from the Host check. The server takes about 20 s to answer
-          # (ECOSYSTEM #30).
+          # (docs/ecosystem.md #30).
           startupProbe:
             httpGet: {path: /health, port: http}
             periodSeconds: 5
