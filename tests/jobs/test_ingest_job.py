@@ -23,6 +23,7 @@ from mlflow.tracking import MlflowClient
 
 from ingest.synthetic import SynthConfig, write_dataset
 from jobs import ingest as ingest_job
+from pipeline.ingest_job import EXIT_REJECTIONS
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.ray
@@ -138,7 +139,7 @@ def test_ingest_job_accounts_for_every_frame_and_reruns_identically(
     assert before == after
     # --strict turns the rejection into a failure.
     strict = run_in_process(monkeypatch, sessions_root, out, "--strict", "--no-mlflow")
-    assert strict == ingest_job.EXIT_REJECTIONS
+    assert strict == EXIT_REJECTIONS
 
 
 @pytest.fixture
