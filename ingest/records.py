@@ -27,6 +27,7 @@ REASON_UNREADABLE = "unreadable"
 REASON_NO_INTRINSICS = "missing_intrinsics"
 REASON_BAD_INTRINSICS = "invalid_intrinsics"
 REASON_MIXED_RESOLUTION = "mixed_resolution"
+REASON_BAD_DEPTH = "invalid_depth"  # a GT depth map that does not decode or fit its image
 REASON_BAD_TIMESTAMP = "non_monotonic_timestamp"
 REASON_DUPLICATE_TIMESTAMP = "duplicate_timestamp"
 REASON_TOO_FEW_FRAMES = "session_too_short"

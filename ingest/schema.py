@@ -198,6 +198,7 @@ MANIFEST_SCHEMA = pa.schema(
         pa.field("payload_bytes", pa.int64()),  # JPEG entropy-coded size; null if unreadable
         pa.field("fate", pa.string(), nullable=False),  # one of FATES
         pa.field("reason", pa.string()),  # why rejected, or which dedup rule; null when kept
+        pa.field("detail", pa.string()),  # a rejection's file and problem, in words
         pa.field("split", pa.string()),  # "train" / "val"; null for rejected sessions
         pa.field("shard", pa.string()),  # shard holding the sample whose target is this frame
         pa.field("key", pa.string()),  # that sample's key; null if the frame is context only

@@ -278,6 +278,7 @@ def ingest_session(
                 "payload_bytes": int(sizes[i]) if sizes[i] >= 0 else None,
                 "fate": fate,
                 "reason": frame.rejected if fate == FATE_REJECTED else dedup_reasons.get(i),
+                "detail": frame.detail if fate == FATE_REJECTED else None,
                 "split": split,
                 "shard": where.get(key) if key else None,
                 "key": key,

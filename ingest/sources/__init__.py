@@ -22,7 +22,9 @@ before any heavy work; ``SessionRef`` holds plain strings, so it pickles into a 
 
 Adapters never drop a frame: an unusable one is a ``FrameRecord`` with ``rejected`` set to a
 ``REASON_*`` of ``ingest.records`` and a ``detail`` naming the file. Unusable intrinsics
-(missing or invalid) are checked once per session and reject every frame of it. A root that
+(missing or invalid) are checked once per session and reject every frame of it; a frame of
+another size than its intrinsics state is ``mixed_resolution``, unless no frame of the session
+has that size (then the intrinsics are wrong: ``invalid_intrinsics`` for all). A root that
 is not of the named source, an unknown source, or a corrupt ground-truth file raises
 ``SourceError`` (a ``ValueError``) naming the path and what was expected.
 """
@@ -35,7 +37,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Protocol
 
-from ingest.records import FrameRecord, SessionRef
+from ingest.records import REASON_BAD_INTRINSICS, REASON_MIXED_RESOLUTION, FrameRecord, SessionRef
 from ingest.sources import cityscapes, kitti_odometry, kitti_raw, sessions, video
 from ingest.sources.common import SourceError
 
@@ -93,7 +95,23 @@ def read_session(ref: SessionRef, *, jpeg_quality: int) -> Iterator[FrameRecord]
         raise ValueError(
             f"jpeg_quality must be in {MIN_JPEG_QUALITY}..{MAX_JPEG_QUALITY}, got {jpeg_quality}"
         )
-    return adapter(ref.source).read_session(ref, jpeg_quality=jpeg_quality)
+    frames = list(adapter(ref.source).read_session(ref, jpeg_quality=jpeg_quality))
+    return iter(intrinsics_size_verdicts(frames))
+
+
+def intrinsics_size_verdicts(frames: list[FrameRecord]) -> list[FrameRecord]:
+    """Frames whose size differs from the one their intrinsics state come back from the
+    adapters as ``mixed_resolution``. When no frame of the unit is usable, no frame had the
+    stated size: the intrinsics, not the frames, are wrong, so those become
+    ``invalid_intrinsics`` (same detail)."""
+    if any(frame.rejected is None for frame in frames):
+        return frames
+    return [
+        dataclasses.replace(frame, rejected=REASON_BAD_INTRINSICS)
+        if frame.rejected == REASON_MIXED_RESOLUTION
+        else frame
+        for frame in frames
+    ]
 
 
 def check_chunk_frames(chunk_frames: int) -> None:

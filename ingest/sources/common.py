@@ -25,8 +25,10 @@ import numpy as np
 
 from ingest.jpeg import encode_jpeg
 from ingest.records import (
+    REASON_BAD_DEPTH,
     REASON_BAD_INTRINSICS,
     REASON_EMPTY_FILE,
+    REASON_MIXED_RESOLUTION,
     REASON_NOT_AN_IMAGE,
     REASON_TRUNCATED,
     REASON_UNREADABLE,
@@ -80,12 +82,16 @@ class Intrinsics:
     height: int | None = None
 
     def check_size(self, path: str, width: int, height: int) -> None:
-        """Raise a ``REASON_BAD_INTRINSICS`` rejection when K is for another image size."""
+        """Raise a ``REASON_MIXED_RESOLUTION`` rejection when K is for another image size.
+
+        ``ingest.sources.read_session`` turns these into ``REASON_BAD_INTRINSICS`` when no
+        frame of the session has the stated size (then the intrinsics are wrong, not a frame).
+        """
         if self.width is None or self.height is None:
             return
         if (width, height) != (self.width, self.height):
             raise Rejection(
-                REASON_BAD_INTRINSICS,
+                REASON_MIXED_RESOLUTION,
                 f"{path}: image is {width}x{height}, {self.source_file} is for "
                 f"{self.width}x{self.height}",
             )
@@ -282,17 +288,19 @@ def read_depth_png(path: Path | None, width: int, height: int) -> np.ndarray | N
     """(H, W) float32 GT depth in metres (0 = none) from a KITTI depth PNG; None if absent.
 
     Raises:
-        SourceError: the file exists but is no 16-bit depth PNG of the image's size.
+        Rejection: ``REASON_BAD_DEPTH`` when the file exists but is no 16-bit depth PNG of
+            the image's size (that frame is rejected; the session goes on).
     """
     if path is None or not path.is_file():
         return None
     try:
         depth = decode_depth_png(path.read_bytes())
     except ValueError as error:
-        raise SourceError(f"{path}: {error}") from None
+        raise Rejection(REASON_BAD_DEPTH, f"{path}: {error}") from None
     if depth.shape != (height, width):
-        raise SourceError(
-            f"{path}: depth is {depth.shape[1]}x{depth.shape[0]}, the image {width}x{height}"
+        raise Rejection(
+            REASON_BAD_DEPTH,
+            f"{path}: depth is {depth.shape[1]}x{depth.shape[0]}, the image {width}x{height}",
         )
     return depth
 
@@ -357,6 +365,7 @@ def read_png_frame(
         rgb = decode_image_rgb(frame.path)
         height, width = rgb.shape[:2]
         intrinsics.check_size(str(frame.path), width, height)
+        depth = read_depth_png(frame.depth_path, width, height)
     except Rejection as rejection:
         return rejected_record(
             source_path=str(frame.path),
@@ -375,7 +384,7 @@ def read_png_frame(
         height=height,
         K=intrinsics.K,
         pose=frame.pose,
-        depth=read_depth_png(frame.depth_path, width, height),
+        depth=depth,
     )
 
 

@@ -134,6 +134,7 @@ def test_manifest_schema_fields() -> None:
         "payload_bytes",
         "fate",
         "reason",
+        "detail",
         "shard",
         "key",
     ):
@@ -147,6 +148,7 @@ def test_manifest_schema_fields() -> None:
             "payload_bytes": [100],
             "fate": [FATES[0]],
             "reason": [None],
+            "detail": [None],
             "split": ["train"],
             "shard": [None],
             "key": [None],
