@@ -24,7 +24,7 @@ from jobs._bootstrap import prepare_process
 
 prepare_process()  # before anything imports ray
 
-from pipeline.training_job import main
+from pipeline.training_cli import main
 
 if __name__ == "__main__":
     raise SystemExit(main("pretrain", __doc__))

@@ -40,7 +40,7 @@ from pipeline.checkpoint import (
     load_checkpoint,
     load_weights,
 )
-from pipeline.config import PRESETS, TrainConfig, load_config, to_dict, to_flat_dict
+from pipeline.config import TrainConfig, load_config, to_dict, to_flat_dict
 from pipeline.dataset import batches_per_epoch, is_uri, read_summary, shard_urls
 from pipeline.export import EXAMPLE_BATCH, DepthPredictor, PosePredictor
 from pipeline.inference import (
@@ -60,9 +60,6 @@ from pipeline.train_loop import (
     validation_available,
 )
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_STORAGE = REPO_ROOT / "data" / "runs"
-DEFAULT_SHARDS = {"pretrain": REPO_ROOT / "data" / "shards" / "d1m", "finetune": None}
 STAGES = ("pretrain", "finetune")
 # Experiment names follow stage and data: pretrain-d1m, pretrain-cityscapes, finetune-kitti.
 DATA_BY_SOURCE = {
@@ -80,69 +77,6 @@ HASH_CHARS = 10
 
 class JobError(ValueError):
     """A problem with the job's inputs, reported without a traceback."""
-
-
-# --- command line --------------------------------------------------------------------------
-
-
-def build_parser(stage: str, description: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=stage, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    default_shards = DEFAULT_SHARDS[stage]
-    p.add_argument(
-        "--shards",
-        required=default_shards is None,
-        default=None if default_shards is None else str(default_shards),
-        help="ingest output folder (summary.json + shards)"
-        + ("" if default_shards is None else f"; default {default_shards}"),
-    )
-    p.add_argument("--workers", type=int, default=1, help="Ray Train workers (DDP ranks)")
-    p.add_argument("--gpus-per-worker", type=float, default=0.0, help="0: CPU training, gloo")
-    p.add_argument("--cpus-per-worker", type=float, default=1.0)
-    p.add_argument(
-        "--loader-workers", type=int, default=1, help="decoding processes per rank (0: inline)"
-    )
-    p.add_argument("--max-steps", type=int, default=0, help="stop after N steps (0: all epochs)")
-    p.add_argument(
-        "--preset",
-        choices=["auto", *sorted(PRESETS)],
-        default="auto",
-        help="auto: 'paper' with GPUs, 'cpu' without",
-    )
-    p.add_argument("--config", default=None, help="TOML file of config overrides")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override, e.g. --set optim.lr_pose=2e-4 (repeatable)",
-    )
-    p.add_argument(
-        "--init-from",
-        required=stage == "finetune",
-        default="",
-        help="weights to start from: an mlflow run id (its checkpoint/last artifact) or a "
-        "checkpoint folder or file",
-    )
-    p.add_argument("--data", default=None, help="data name for the experiment (default: source)")
-    p.add_argument("--experiment", default=None, help="default: <stage>-<data>")
-    p.add_argument("--run-name", default=None, help="default: experiment + config hash")
-    p.add_argument(
-        "--storage", default=str(DEFAULT_STORAGE), help="checkpoint storage (shared on clusters)"
-    )
-    p.add_argument("--max-failures", type=int, default=2, help="worker restarts allowed")
-    p.add_argument(
-        "--mlflow-uri",
-        default=None,
-        help="tracking store (default: $MLFLOW_TRACKING_URI, else sqlite under data/mlflow/)",
-    )
-    p.add_argument("--no-mlflow", action="store_true", help="track nothing")
-    p.add_argument(
-        "--worker-logs", action="store_true", help="stream Ray worker logs to this terminal"
-    )
-    return p
 
 
 # --- checks --------------------------------------------------------------------------------
@@ -493,13 +427,3 @@ def _log_config_artifact(
         path = Path(folder) / "config.json"
         path.write_text(json.dumps(to_dict(cfg), indent=2))
         tracker.log_artifact(path)
-
-
-def main(stage: str, description: str, argv: list[str] | None = None) -> int:
-    parser = build_parser(stage, description)
-    args = parser.parse_args(argv)
-    try:
-        return run_job(stage, args)
-    except JobError as error:
-        parser.error(str(error))
-    return EXIT_FAILED  # unreachable: parser.error exits

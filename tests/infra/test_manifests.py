@@ -211,7 +211,7 @@ def _parser(job: str) -> argparse.ArgumentParser:
     """The real parser of ``jobs/<job>.py``."""
     if job not in _PARSERS:
         if job in TRAINING_STAGES:
-            from pipeline.training_job import build_parser
+            from pipeline.training_cli import build_parser
 
             _PARSERS[job] = build_parser(job, "")
         elif job == "ingest":

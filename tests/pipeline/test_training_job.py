@@ -19,9 +19,9 @@ from ingest.synthetic import SynthConfig, write_dataset
 from pipeline import tracking
 from pipeline.config import load_config
 from pipeline.job_output import RESULT_BEST, RESULT_CHECKPOINT, RESULT_RUN, job_result
+from pipeline.training_cli import build_parser
 from pipeline.training_job import (
     JobError,
-    build_parser,
     check_shards,
     lineage_tags,
     open_run,
