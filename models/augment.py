@@ -35,14 +35,14 @@ so the camera drives backwards through the same static scene, again a valid view
 self-supervision. Without it, every image the pose net sees as the first of a pair comes with
 exactly one motion (to its successor), so the net can read the motion off that image alone
 (where the road bends, how fast this street is driven) and never compare the two frames: our
-pose nets did exactly that (BENCHMARKS.md "learning", thirteenth session). Reversed, the same
+pose nets did exactly that (docs/research-notes.md, "What each pressure did"). Reversed, the same
 first image also comes with the reverse motion, and only the second frame tells which.
 
 ``retarget_to_first_frame`` keeps the time order and changes the stride instead: the sample's
 earliest frame becomes the target, so its contexts lie one and two frames ahead, and the first
 image of a pose pair then comes with a step of one frame in one pair and of two in the other.
 Only the second frame tells which, as in the supervised probe that learned to measure the motion
-once half its pairs were two frames apart (BENCHMARKS.md "learning", thirteenth session).
+once half its pairs were two frames apart (docs/research-notes.md, "Supervised probes").
 
 ``rotation_pairs`` makes pose-net pairs whose motion is known without any label: a frame and
 the same frame seen by the camera turned by a random yaw. A pure rotation moves every pixel by

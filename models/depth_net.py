@@ -87,9 +87,9 @@ def crop_like(x: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
     return x[..., : reference.shape[-2], : reference.shape[-1]]
 
 
-def group_norm_layer(channels: int) -> nn.GroupNorm:
-    """GroupNorm with ``GROUP_NORM_GROUPS`` groups (fewer when they do not divide ``channels``)."""
-    return nn.GroupNorm(math.gcd(GROUP_NORM_GROUPS, channels), channels)
+def group_norm_layer(channels: int, groups: int = GROUP_NORM_GROUPS) -> nn.GroupNorm:
+    """GroupNorm with ``groups`` groups (fewer when they do not divide ``channels``)."""
+    return nn.GroupNorm(math.gcd(groups, channels), channels)
 
 
 def _activated(layer: nn.Module, out_ch: int, norm: bool) -> nn.Sequential:

@@ -16,7 +16,21 @@ Decisions the paper leaves open (docs/method.md f.1, f.3), each a constructor ar
   parameters. ``"learned"``: a learned softmax weighting of the two vectors (MLF-VO's late
   fusion). ``"concat"``: the towers' last feature maps are concatenated and one shared 1x1
   conv predicts the motion (early-late fusion).
-- ``group_norm``: GroupNorm between conv and ReLU (packnet) or none (SfMLearner, default).
+- ``group_norm``: GroupNorm between conv and ReLU (packnet) or none (SfMLearner, default), with
+  ``group_norm_groups`` groups per layer (packnet: 16). With 16 groups the first layers of a
+  half-width tower have one channel per group: every feature map is rescaled to unit variance
+  on its own, so a channel that responds to the frames' difference loses its amplitude (the
+  size of the motion), and a static pair's near-zero difference is blown up. Fewer groups
+  normalise channels together and keep their relative amplitudes.
+- ``pair_input``: what the first conv of each tower sees. ``"frames"`` (default): the two
+  frames stacked, ``(x1, x2)``. ``"difference"``: ``(x1, gain * (x2 - x1))``, the first frame
+  and the change to the second, amplified by ``difference_gain``. It is an invertible linear
+  map of the stacked frames, so the first conv's function class is the same (weights
+  ``(a, b)`` on ``(x1, g (x2 - x1))`` are weights ``(a - g b, g b)`` on ``(x1, x2)``). What
+  changes is where training starts: the motion's signal (a few pixels of change) is an input
+  channel instead of something the conv must first learn to compute by cancelling two large,
+  nearly equal appearance terms. In a supervised probe of the tower this is what made it
+  compare its frames soonest (docs/research-notes.md).
 """
 
 from __future__ import annotations
@@ -26,7 +40,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from models.depth_net import group_norm_layer, init_xavier, scaled_width
+from models.depth_net import GROUP_NORM_GROUPS, group_norm_layer, init_xavier, scaled_width
 
 TOWER_WIDTHS = (16, 32, 64, 128, 256, 256, 256)
 TOWER_KERNELS = (7, 5, 3, 3, 3, 3, 3)
@@ -39,12 +53,20 @@ DEPTH_PAIR_CHANNELS = 2
 POSE_OUTPUT_SCALE = 0.01
 
 Fusion = Literal["mean", "learned", "concat"]
+PairInput = Literal["frames", "difference"]
 
 
 class PoseTower(nn.Module):
     """7 stride-2 convs; returns the (B, C, h, w) feature map before the prediction conv."""
 
-    def __init__(self, in_channels: int, *, width_mult: float, group_norm: bool) -> None:
+    def __init__(
+        self,
+        in_channels: int,
+        *,
+        width_mult: float,
+        group_norm: bool,
+        group_norm_groups: int = GROUP_NORM_GROUPS,
+    ) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         in_ch = in_channels
@@ -52,7 +74,7 @@ class PoseTower(nn.Module):
             out_ch = scaled_width(width, width_mult)
             layers.append(nn.Conv2d(in_ch, out_ch, kernel, stride=2, padding=(kernel - 1) // 2))
             if group_norm:
-                layers.append(group_norm_layer(out_ch))
+                layers.append(group_norm_layer(out_ch, group_norm_groups))
             layers.append(nn.ReLU(inplace=True))
             in_ch = out_ch
         self.layers = nn.Sequential(*layers)
@@ -75,6 +97,9 @@ class PoseNet(nn.Module):
         fusion: how the towers' outputs are fused (module docstring).
         width_mult: channel multiplier for both towers.
         group_norm: GroupNorm in the towers.
+        group_norm_groups: groups of each GroupNorm (module docstring).
+        pair_input: ``"frames"`` or ``"difference"`` (module docstring).
+        difference_gain: the factor on ``x2 - x1`` for ``"difference"``.
     """
 
     def __init__(
@@ -84,18 +109,26 @@ class PoseNet(nn.Module):
         fusion: Fusion = "mean",
         width_mult: float = 1.0,
         group_norm: bool = False,
+        group_norm_groups: int = GROUP_NORM_GROUPS,
+        pair_input: PairInput = "frames",
+        difference_gain: float = 1.0,
     ) -> None:
         super().__init__()
         if fusion not in ("mean", "learned", "concat"):
             raise ValueError(f"unknown fusion {fusion!r}; use 'mean', 'learned' or 'concat'")
+        if pair_input not in ("frames", "difference"):
+            raise ValueError(f"unknown pair_input {pair_input!r}; use 'frames' or 'difference'")
+        if group_norm_groups < 1 or difference_gain <= 0:
+            raise ValueError("group_norm_groups must be >= 1 and difference_gain > 0")
         self.two_stream = two_stream
         self.fusion = fusion
-        self.rgb_tower = PoseTower(RGB_PAIR_CHANNELS, width_mult=width_mult, group_norm=group_norm)
+        self.pair_input: PairInput = pair_input
+        self.difference_gain = difference_gain
+        norm = {"group_norm": group_norm, "group_norm_groups": group_norm_groups}
+        self.rgb_tower = PoseTower(RGB_PAIR_CHANNELS, width_mult=width_mult, **norm)
         feat = self.rgb_tower.out_channels
         self.depth_tower = (
-            PoseTower(DEPTH_PAIR_CHANNELS, width_mult=width_mult, group_norm=group_norm)
-            if two_stream
-            else None
+            PoseTower(DEPTH_PAIR_CHANNELS, width_mult=width_mult, **norm) if two_stream else None
         )
         if two_stream and fusion == "concat":
             self.rgb_head = nn.Conv2d(2 * feat, POSE_DOF, 1)
@@ -121,6 +154,12 @@ class PoseNet(nn.Module):
             layers["depth"] = self.depth_tower.layers[0]
         return layers
 
+    def pair(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+        """A tower's input (B, 2C, H, W) from two frames (B, C, H, W): ``pair_input``."""
+        if self.pair_input == "difference":
+            second = self.difference_gain * (second - first)
+        return torch.cat([first, second], dim=1)
+
     def forward(
         self,
         rgb_first: torch.Tensor,
@@ -137,12 +176,12 @@ class PoseNet(nn.Module):
         Returns:
             (B, 6) pose vector of ``T_second_first``, ``[tx, ty, tz, rx, ry, rz]``.
         """
-        rgb_features = self.rgb_tower(torch.cat([rgb_first, rgb_second], dim=1))
+        rgb_features = self.rgb_tower(self.pair(rgb_first, rgb_second))
         if self.depth_tower is None:
             return _predict(self.rgb_head, rgb_features)
         if depth_first is None or depth_second is None:
             raise ValueError("the two-stream pose net needs depth for both frames")
-        depth_features = self.depth_tower(torch.cat([depth_first, depth_second], dim=1))
+        depth_features = self.depth_tower(self.pair(depth_first, depth_second))
         if self.fusion == "concat":
             return _predict(self.rgb_head, torch.cat([rgb_features, depth_features], dim=1))
         assert self.depth_head is not None

@@ -32,6 +32,9 @@ def build_pose_net(cfg: TrainConfig) -> PoseNet:
         fusion=pose.fusion,
         width_mult=pose.width_mult,
         group_norm=pose.group_norm,
+        group_norm_groups=pose.group_norm_groups,
+        pair_input=pose.pair_input,
+        difference_gain=pose.difference_gain,
     )
 
 

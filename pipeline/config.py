@@ -54,6 +54,11 @@ class PoseNetConfig:
     detach_depth: bool = True  # stop pose-loss gradients into the depth net (models.sfm)
     width_mult: float = 1.0  # channel multiplier of both towers
     group_norm: bool = False  # GroupNorm in the towers (packnet) or none (SfMLearner)
+    group_norm_groups: int = 16  # groups of each tower GroupNorm (packnet: 16); see pose_net
+    # The towers' first conv sees the two frames ("frames", the paper) or the first frame and
+    # difference_gain x their difference ("difference": the same function class; pose_net).
+    pair_input: Literal["frames", "difference"] = "frames"
+    difference_gain: float = 1.0
 
 
 @dataclass(**_FROZEN)
@@ -65,13 +70,12 @@ class LossConfig:
     padding_mode: Literal["border", "zeros"] = "border"  # warp padding (monodepth2: border)
     # Weight of the static-pair term (models.losses.static_pair_share): the motion predicted
     # for a target paired with itself, whose truth is the identity, so that the pose net
-    # cannot answer from the first image alone; 0: off, as trained before the fourteenth
-    # session.
+    # cannot answer from the first image alone; 0: off.
     static_pair_weight: float = 0.0
     # Weight of the rotation-pair term: each target paired with its view from the camera
     # turned by a random yaw up to rotation_pair_max_deg (a homography: exact at any depth),
     # the predicted turn against the drawn one (models.augment.rotation_pairs,
-    # models.losses.rotation_pair_error); 0: off, as trained before the fourteenth session.
+    # models.losses.rotation_pair_error); 0: off.
     rotation_pair_weight: float = 0.0
     rotation_pair_max_deg: float = 3.0
 
@@ -108,12 +112,11 @@ class AugmentConfig:
     mirror_probability: float = 0.0
     # Play whole samples backwards (contexts at -k and +k swapped), so that no image the pose
     # net sees first of a pair comes with one motion only (models.augment.reverse_samples);
-    # 0: off, as trained before the thirteenth session.
+    # 0: off.
     reversal_probability: float = 0.0
     # Make a sample's earliest frame its target, so its contexts lie one and two frames ahead
     # and the first image of a pose pair comes with more than one step
-    # (models.augment.retarget_to_first_frame); 0: off, as trained before the fourteenth
-    # session.
+    # (models.augment.retarget_to_first_frame); 0: off.
     retarget_probability: float = 0.0
 
 
@@ -177,64 +180,24 @@ def paper_preset() -> TrainConfig:
 def cpu_preset() -> TrainConfig:
     """Small enough to learn on 2 CPU cores: 128x128, half-width networks, batch 4.
 
-    The learning-rate schedule keeps the paper's shape (halve at 40 % of training); patch
-    sides scale with the resolution automatically (32-40 px at 128x128).
+    The learning-rate schedule keeps the paper's shape (halve at 40 % of training); patch sides
+    scale with the resolution (32-40 px at 128x128). Departures from the paper, each measured
+    on the learning benchmark's worlds (the evidence: docs/research-notes.md, under the
+    question named; the decisions table of the README):
 
-    Departures from the paper, each measured on the learning benchmark's data (12
-    synthetic worlds on KITTI paths, held-out worlds on 09/10, single-process probes of 2000
-    steps, 2026-12-14; BENCHMARKS.md "learning"):
-
-    - Smoothness weight 1e-3 (monodepth2) instead of 0.1: with 0.1 the depth net collapsed to
-      a spatially constant map (held-out abs rel 1.013 = the constant-depth baseline at every
-      evaluation) while the pose net still learned; with 1e-3 abs rel fell to 0.23.
-    - Learning rates 2e-3 (depth) and 1e-3 (pose) instead of 1e-3 / 5e-4: the paper's ratio
-      at twice its rates. At the paper's rates and batch 4 the pose net's translation stayed
-      near zero for the first 400 steps (held-out 5-frame ATE 0.93 m, zero motion 1.00); at
-      2e-3 for both it reached 0.024 m by step 1500, past the straight-ahead baseline (0.028
-      m). But with the pose net as fast as the depth net, some runs fell into a collapse the
-      loss does not show: the pose net explained the road's image motion as a constant
-      downward pitch of the camera (-1 to -2 degrees a frame, growing) before the depth net
-      had any structure, and the depth map stayed flat for good (inverse-depth variation
-      0.05-0.1 instead of ~0.7; ``pipeline.validation.FLAT_DEPTH_CV``). In 400-step probes of
-      the RGB-only + patches arm (48 worlds, seeds 1-6, 2026-12-15) 2 of 6 runs at 2e-3 had
-      a flat depth map at step 200 and one stayed flat; at lr_pose 1e-3 all six had depth
-      structure by step 200 (variation 0.37-0.67). A longer pose warm-up alone (400 steps)
-      still let one of six collapse.
-    - A 100-step linear warm-up of both rates (the paper has none): at 2e-3 from the first
-      step, Adam's first, sign-like updates sometimes blew the pose net up within 25 steps
-      (48 training worlds: mean predicted |t| 3.6 and rotation 80-115 degrees per frame, then
-      every warp left the image and all gradients were exactly zero for good). With the
-      warm-up the same run stayed at |t| ~0.01, rotation < 1 degree, and depth took shape.
-    - GroupNorm between conv and ReLU in the pose towers (packnet's PoseNet; SfMLearner and
-      the paper have none): without it both towers of a 6000-step run ended with a layer whose
-      ReLUs were off for every input, so the pose net predicted one constant motion (its
-      biases) for every frame pair; that constant still scored 0.89x the straight-ahead
-      baseline's snippet ATE, which hid it. With GroupNorm the towers stay alive and the
-      predicted turns follow the true ones (per-frame yaw correlation ~0.5 by step 600).
-    - GroupNorm between conv and ReLU in the depth net too (packnet; the paper's DispNet has
-      none): without it a 6000-step run of the main arm (seed 2, 48 worlds, 2 workers,
-      2026-12-18) kept a flat depth map for good (validation inverse-depth variation 0.04 at
-      step 600, 0.05 at 1200; ATE5 0.26-0.32 m against straight-ahead's 0.034), its
-      photometric loss flat at ~0.06 from step 20 on. Its deep encoder had died: in the
-      fourth to seventh encoder stages 2-12 % of the channels were ever active on test
-      frames (about 95 % at initialisation), so the depth net saw only local texture
-      through the skips. With GroupNorm the same seed had depth structure by step 100
-      (variation 0.44, 0.75 at step 300) and validation ATE5 0.027 m by step 400 (0.79x
-      straight-ahead); seeds 1 and 3 too (BENCHMARKS.md "learning").
-    - Whole-sample mirror with probability 0.5 (monodepth2; the paper is silent): the
-      synthetic streets, like real ones, are not left-right symmetric (right-hand traffic,
-      parking mostly on the right), and without the mirror the pose net learned a turn
-      preference: on held-out worlds its per-frame yaw was biased by -0.3 deg, and for
-      mirrored frame pairs of a training world it predicted the wrong turn direction (mean
-      yaw +0.9 deg where the truth was -0.6). With the mirror a 1500-step probe ended at
-      held-out 5-frame ATE 0.032 m against 0.035 without, improving steadily where the run
-      without it swung between 0.031 and 0.049.
-    - A moving average of the weights, decay 0.998 (``pipeline.averaging``; the paper has
-      none): in a 3000-step probe (48 training worlds, 2026-12-15) the trained weights'
-      held-out 5-frame ATE swung between 0.034 and 0.051 m from one checkpoint to the next
-      (every 250 steps from step 500 on), the average's between 0.031 and 0.036 m, better
-      at 10 of those 11 checkpoints and within 1 % at the other. At the last step: 0.031
-      against 0.037 m, with straight-ahead at 0.0365. (Decay 0.99 scored the same.)
+    - smoothness weight 1e-3 (monodepth2), not 0.1: 0.1 collapsed depth to a constant map
+      ("Why did the depth net collapse?", smoothness weight);
+    - learning rates 2e-3 depth / 1e-3 pose, not 1e-3 / 5e-4: the paper's left the pose net
+      near zero motion for hundreds of steps at batch 4; a faster pose rate let it explain the
+      road's motion as pitch before depth took shape (learning rates; pitch-and-climb mode);
+    - a 100-step linear warm-up: without it Adam's first steps sometimes blew the pose net up
+      (warm-up);
+    - GroupNorm in the pose towers and in the depth net (packnet): without it layers died and
+      the nets output constants (dead pose towers; a dead depth encoder);
+    - whole-sample mirror with probability 0.5 (monodepth2): without it the pose net learned
+      the streets' left-right asymmetry as a turn bias ("What each pressure did", mirror);
+    - a weight average, decay 0.998: its held-out ATE is steadier and lower than the trained
+      weights' ("What each pressure did", weight average).
     """
     return TrainConfig(
         preset="cpu",
@@ -398,6 +361,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         problems.append(f"data.height and data.width must be at least {MIN_IMAGE_SIDE}")
     if 0 in cfg.data.context_offsets or not cfg.data.context_offsets:
         problems.append("data.context_offsets must be non-empty and non-zero")
+    if cfg.pose_net.group_norm_groups < 1 or not cfg.pose_net.difference_gain > 0:
+        problems.append("need pose_net.group_norm_groups >= 1 and pose_net.difference_gain > 0")
     if not 0 < cfg.depth_net.min_depth < cfg.depth_net.max_depth:
         problems.append("need 0 < depth_net.min_depth < depth_net.max_depth")
     patches = cfg.augment.noise_patches
