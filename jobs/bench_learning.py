@@ -64,7 +64,6 @@ from ingest.run import ingest_sequential
 from ingest.session import IngestOptions
 from ingest.sources import read_session
 from ingest.synthetic import SynthConfig, write_dataset
-from jobs.evaluate_model import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline import tracking
 from pipeline.checkpoint import AVERAGE_KEY, load_checkpoint
 from pipeline.config import TrainConfig, load_config, to_flat_dict
@@ -73,6 +72,7 @@ from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_tra
 from pipeline.inference import load_model
 from pipeline.job_output import job_result
 from pipeline.metrics import STRAIGHT_AHEAD_STEP, depth_errors, format_metric
+from pipeline.model_evaluation import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV, STRIDE2_RATIO
 
 REPO = Path(__file__).resolve().parents[1]

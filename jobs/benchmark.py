@@ -27,131 +27,17 @@ from jobs._bootstrap import prepare_process
 prepare_process()  # before anything imports ray
 
 import argparse
-import datetime
-import os
-import platform
-import re
 import shlex
-import statistics
-import subprocess
-import time
-from collections.abc import Callable
 
-import torch
-
-from pipeline.checkpoint import code_version
-
-REPO = Path(__file__).resolve().parents[1]
-BENCHMARKS_MD = REPO / "BENCHMARKS.md"
-HEADER = "# Benchmarks\n\nEvery section is written by `jobs/benchmark.py`; its command is given.\n"
-
-
-def median_seconds(fn: Callable[[], object], *, repeats: int, warmup: int) -> float:
-    """Median wall time of ``repeats`` calls of ``fn`` after ``warmup`` untimed calls."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
-def machine_line() -> str:
-    return (
-        f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} "
-        f"({torch.get_num_threads()} threads), Python {platform.python_version()}"
-    )
-
-
-# Where the code a benchmark measures lives (data, docs and BENCHMARKS.md itself do not count).
-CODE_DIRS = ("models", "pipeline", "ingest", "jobs", "infra", "pyproject.toml")
-
-
-def code_line(repo: Path = REPO) -> str:
-    """The commit being measured (``code_version``), marked when tracked code differs from it."""
-    commit = code_version(repo)
-    if commit == "unknown":
-        return "unknown (not a git checkout)"
-    try:
-        changed = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_DIRS],
-            capture_output=True,
-            text=True,
-            cwd=repo,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown (not a git checkout)"
-    return f"{commit[:12]} with uncommitted changes" if changed else commit[:12]
-
-
-def write_section(
-    name: str,
-    title: str,
-    body: str,
-    command: str,
-    path: Path = BENCHMARKS_MD,
-    *,
-    code_at_start: str | None = None,
-) -> None:
-    """Replace (or append) the section ``name`` of BENCHMARKS.md.
-
-    ``code_at_start``: ``code_line()`` when the measurement began; a long benchmark's
-    subprocesses import the code as it is when they start, so a change in between is named.
-    """
-    today = datetime.date.today().isoformat()
-    code = code_line()
-    if code_at_start is not None and code_at_start != code:
-        code = f"{code_at_start}, but the code changed during the run (now {code})"
-    section = (
-        f"<!-- bench:{name} -->\n## {title}\n\n"
-        f"Command: `{command}`  \nMeasured {today} on {machine_line()}; code {code}.\n\n"
-        f"{body.strip()}\n<!-- /bench:{name} -->"
-    )
-    text = path.read_text() if path.exists() else HEADER
-    pattern = re.compile(rf"<!-- bench:{name} -->.*?<!-- /bench:{name} -->", re.S)
-    if pattern.search(text):
-        text = pattern.sub(lambda _: section, text)
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    path.write_text(text.rstrip("\n") + "\n")
-
-
-def seed_list(text: str) -> tuple[int, ...]:
-    """``--seeds 1,2,3`` as a tuple of ints (argparse type)."""
-    try:
-        return tuple(int(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integer seeds such as 1,2,3, got {text!r}"
-        ) from None
-
-
-def main_run_entry(text: str) -> tuple[int | None, str]:
-    """``--main-run RUN_ID`` or ``--main-run SEED=RUN_ID`` as (seed or None, run id)."""
-    seed, sep, run_id = text.rpartition("=")
-    if not sep:
-        return None, text
-    try:
-        return int(seed), run_id
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected RUN_ID or SEED=RUN_ID with an integer seed, got {text!r}"
-        ) from None
-
-
-def main_run_map(entries: list[tuple[int | None, str]]) -> dict[int | None, str]:
-    """The ``--main-run`` entries by seed; a seed given twice is an error."""
-    runs: dict[int | None, str] = {}
-    for seed, run_id in entries:
-        if seed in runs:
-            where = "without a seed" if seed is None else f"for seed {seed}"
-            raise ValueError(f"two --main-run {where}: {runs[seed]} and {run_id}")
-        runs[seed] = run_id
-    return runs
+from pipeline.benchmarks import run_benchmark
+from pipeline.benchmarks.common import (
+    BENCHMARKS_MD,
+    code_line,
+    main_run_entry,
+    main_run_map,
+    seed_list,
+    write_section,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -229,31 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     command = "python jobs/benchmark.py " + shlex.join(argv if argv is not None else sys.argv[1:])
     code_at_start = code_line()
 
-    if args.name == "model":
-        from jobs.bench_model import benchmark_model
-
-        title, body = "Training step (model)", benchmark_model(args.presets, args.repeats)
-    elif args.name == "synth":
-        from jobs.bench_synth import benchmark_synth
-
-        title, body = "Synthetic world rendering (synth)", benchmark_synth(args.quick)
-    elif args.name == "metrics":
-        from jobs.bench_metrics import benchmark_metrics
-
-        title, body = "Odometry metrics (metrics)", benchmark_metrics()
-    elif args.name == "dedup":
-        from jobs.bench_dedup import benchmark_dedup
-
-        title, body = "Ingest dedup: calibration and speed (dedup)", benchmark_dedup(args.quick)
-    elif args.name == "ingest":
-        from jobs.bench_ingest import benchmark_ingest
-
-        title, body = "Ingest throughput (ingest)", benchmark_ingest(args.quick)
-    elif args.name == "loader":
-        from jobs.bench_loader import benchmark_loader
-
-        title, body = "Shard loader vs training (loader)", benchmark_loader(args.quick)
-    elif args.name == "learning":
+    if args.name == "learning":
         from jobs.bench_learning import benchmark_learning
 
         title = "Learning: the model against baselines, and the ablation (learning)"
@@ -268,24 +130,10 @@ def main(argv: list[str] | None = None) -> int:
             reuse=dict(item.split("=", 1) for item in args.reuse),
             seeds=args.seeds,
         )
-    elif args.name == "gpu":
-        from jobs.bench_gpu import benchmark_gpu
-
-        title, body = "GPU: CUDA/NCCL path and the paper step (gpu)", benchmark_gpu(args.quick)
+    else:
+        title, body = run_benchmark(args)
         if body is None:
             return 1
-    elif args.name == "scale":
-        from jobs.bench_scale import benchmark_scale
-
-        title, body = "Ingest at scale (scale)", benchmark_scale(args.frames, args.quick)
-    elif args.name == "infer":
-        from jobs.bench_infer import benchmark_infer
-
-        title, body = "Pose inference speed (infer)", benchmark_infer(args.quick)
-    else:
-        from jobs.bench_train import benchmark_train
-
-        title, body = "Distributed training throughput (train)", benchmark_train(args.quick)
     print(body)
     if not args.no_write:
         write_section(args.name, title, body, command, code_at_start=code_at_start)

@@ -31,7 +31,7 @@ from typing import Literal
 
 import numpy as np
 
-from ingest import kitti_gt
+from ingest.kitti_gt import read_text
 
 TrajectoryFormat = Literal["kitti", "kitti13", "tum"]
 FORMATS: dict[TrajectoryFormat, int] = {"kitti": 12, "kitti13": 13, "tum": 8}
@@ -279,13 +279,13 @@ def read_trajectory(
     A name ending in ``.xz`` or ``.gz`` is decompressed first (the shipped ground truth).
     """
     path = Path(path)
-    return parse_trajectory(kitti_gt.read_text(path), name=str(path), fmt=fmt)
+    return parse_trajectory(read_text(path), name=str(path), fmt=fmt)
 
 
 def read_timestamps(path: str | Path) -> np.ndarray:
     """A KITTI ``times.txt``: (N,) float64 seconds, one per line."""
     path = Path(path)
-    numbers, rows = _data_lines(kitti_gt.read_text(path))
+    numbers, rows = _data_lines(read_text(path))
     for number, tokens in zip(numbers, rows, strict=True):
         if len(tokens) != 1:
             raise TrajectoryFormatError(f"{path}:{number}: expected one timestamp per line")

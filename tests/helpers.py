@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 import socket
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -228,3 +230,41 @@ def gloo_rank_gradients(rank: int, world: int, port: int, allreduce: str, result
         results.put((rank, model.weight.grad.tolist(), hooked))
     finally:
         torch.distributed.destroy_process_group()
+
+
+# Ground-truth trajectories and per-sample records (pipeline.validation) --------------------
+
+Samples = tuple[list[str], list[tuple[int, int, int]], np.ndarray, list[np.ndarray]]
+
+
+def yawing_curve(num_frames: int, *, seed: int = 0) -> np.ndarray:
+    """(N, 4, 4) camera-to-world poses: forward along a curve, yawing about y, some bumps."""
+    rng = np.random.default_rng(seed)
+    poses = np.tile(np.eye(4), (num_frames, 1, 1))
+    heading = np.cumsum(rng.uniform(-0.05, 0.05, num_frames))
+    position = np.zeros(3)
+    for i, angle in enumerate(heading):
+        c, s = math.cos(angle), math.sin(angle)
+        poses[i, :3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        position = position + rng.uniform(0.5, 1.5) * np.array([s, 0.0, c])
+        position[1] = 0.05 * math.sin(0.3 * i)
+        poses[i, :3, 3] = position
+    return poses
+
+
+def samples_of(
+    session: str, gt: np.ndarray, targets: Sequence[int], frames: Sequence[int] | None = None
+) -> Samples:
+    """Per-sample records of ``targets`` (positions in ``gt``): exact predicted motion.
+
+    ``frames`` are the frame indices of ``gt``'s rows (default 0..N-1; not contiguous after
+    dedup).
+    """
+    frames = list(range(len(gt))) if frames is None else list(frames)
+    sessions, indices, motions, poses = [], [], [], []
+    for t in targets:
+        sessions.append(session)
+        indices.append((frames[t - 1], frames[t], frames[t + 1]))
+        motions.append(np.linalg.inv(gt[t + 1]) @ gt[t])
+        poses.append(gt[t - 1 : t + 2].copy())
+    return sessions, indices, np.stack(motions), poses

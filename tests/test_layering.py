@@ -64,12 +64,25 @@ def test_package_import_rules(package: str) -> None:
     assert not violations, "\n".join(violations)
 
 
-def test_pipeline_may_use_only_the_ingest_schema() -> None:
+# The training library reads data only through the shard schema (and the shipped KITTI ground
+# truth); only the modules that run a whole job over a data source (ingest, evaluation of a
+# model on a source, inference on footage, the benchmarks) use ingest's sources and runners.
+INGEST_FOR_ALL = ("ingest.schema", "ingest.kitti_gt")
+JOB_MODULES = (
+    "pipeline/ingest_job.py",
+    "pipeline/model_evaluation.py",
+    "pipeline/infer_job.py",
+    "pipeline/benchmarks/",
+)
+
+
+def test_the_training_library_uses_only_the_ingest_schema() -> None:
     violations = [
         f"{path.relative_to(ROOT)} imports {name}"
         for path in python_files("pipeline")
+        if not str(path.relative_to(ROOT)).startswith(JOB_MODULES)
         for name in imported_modules(path)
-        if name.split(".")[0] == "ingest" and not name.startswith("ingest.schema")
+        if name.split(".")[0] == "ingest" and not name.startswith(INGEST_FOR_ALL)
     ]
     assert not violations, "\n".join(violations)
 

@@ -21,8 +21,8 @@ from jobs.bench_learning import (
     lr_schedule_text,
     plot_curves,
 )
-from jobs.benchmark import main_run_entry, main_run_map, seed_list
 from pipeline import tracking
+from pipeline.benchmarks.common import main_run_entry, main_run_map, seed_list
 from pipeline.config import load_config, to_flat_dict
 
 

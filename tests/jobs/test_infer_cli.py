@@ -14,14 +14,16 @@ import cv2
 import numpy as np
 import pytest
 
+from ingest.footage import Footage
 from ingest.synthetic import SynthConfig, write_dataset
 from ingest.synthetic.layouts import session_name
-from jobs.infer import EXIT_BAD_INPUT, Footage, K_at_input_size, main
+from jobs.infer import EXIT_BAD_INPUT, main
 from pipeline import tracking
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
 from pipeline.checkpoint import TrainState, save_checkpoint
 from pipeline.config import load_config
 from pipeline.dataset import decode_rgb
+from pipeline.infer_job import K_at_input_size
 from pipeline.inference import load_model, predict_sequence
 from pipeline.trajectory import chain_relative_transforms, read_trajectory
 

@@ -246,7 +246,7 @@ def test_failed_ingest_logging_marks_the_run_failed(uri: str, tmp_path: Path) ->
 def test_default_store_refused_inside_a_ray_job_working_dir(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import pipeline.tracking as tracking
+    import pipeline.tracking_store as tracking
 
     unpacked = Path("/tmp/ray/session_1/runtime_resources/working_dir_files/_ray_pkg_x/data/mlflow")
     monkeypatch.setattr(tracking, "DEFAULT_STORE_DIR", unpacked)

@@ -11,7 +11,7 @@ from helpers import make_K
 from pipeline.batch import Batch
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
-from pipeline.train_loop import (
+from pipeline.train_step import (
     CollapseWatch,
     TrainingCollapsedError,
     input_gradient_key,

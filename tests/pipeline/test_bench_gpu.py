@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from jobs.bench_gpu import time_step
+from pipeline.benchmarks.gpu import time_step
 
 
 @pytest.mark.parametrize("mode", ["fp32", "bf16"])

@@ -29,7 +29,7 @@ import pyarrow.parquet as pq
 
 from ingest.synthetic import SynthConfig, write_dataset
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SIZE = (64, 48)
 POOL_SESSIONS = 8
 SAMPLE_EVERY_S = 0.25

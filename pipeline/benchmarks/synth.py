@@ -5,19 +5,8 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-if __package__ in (None, ""):
-    # Run as `python jobs/NAME.py`: the repository root replaces jobs/ on sys.path, where
-    # jobs/ingest.py would shadow the ingest package (see jobs/_bootstrap.py).
-    sys.path[0] = str(Path(__file__).resolve().parents[1])
-
-from jobs._bootstrap import prepare_process
-
-prepare_process()  # before anything imports ray
-
 import platform
+import sys
 import tempfile
 import time
 

@@ -21,28 +21,12 @@ from typing import Any
 
 import torch
 
-from jobs.benchmark import median_seconds
 from models.depth_net import normalize_image
-from pipeline.batch import Batch
+from pipeline.benchmarks.common import median_seconds, random_batch
 from pipeline.build import build_optimizer, build_sfm_model
-from pipeline.config import TrainConfig, load_config
+from pipeline.config import load_config
 from pipeline.runtime import tune_cpu_runtime
 from pipeline.train_loop import train_step
-
-# A KITTI-like field of view for the benchmark's intrinsics (normalised as in monodepth2).
-FX_NORMALISED, FY_NORMALISED = 0.58, 1.92
-
-
-def random_batch(cfg: TrainConfig, device: str | torch.device = "cpu") -> Batch:
-    """A batch of random images at ``cfg``'s size and batch with KITTI-like intrinsics."""
-    B, H, W = cfg.optim.batch_size, cfg.data.height, cfg.data.width
-    N = len(cfg.data.context_offsets)
-    K = torch.tensor([[FX_NORMALISED * W, 0, W / 2], [0, FY_NORMALISED * H, H / 2], [0, 0, 1.0]])
-    return Batch(
-        rgb_tgt=torch.rand(B, 3, H, W, device=device),
-        rgb_ctx=torch.rand(B, N, 3, H, W, device=device),
-        K=K.expand(B, 3, 3).contiguous().to(device),
-    )
 
 
 def _rss_mb() -> float:

@@ -14,9 +14,7 @@ from pathlib import Path
 
 import torch
 
-from ingest.run import ingest_sequential
-from ingest.session import IngestOptions
-from ingest.synthetic import SynthConfig, write_dataset
+from pipeline.benchmarks.common import make_bench_shards, samples_per_second
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
 from pipeline.dataset import make_train_loader, shard_urls
@@ -24,39 +22,6 @@ from pipeline.runtime import tune_cpu_runtime
 from pipeline.train_loop import train_step
 
 TARGET_RATIO = 3.0
-JPEG_QUALITY = 95
-
-
-def make_bench_shards(root: Path, sessions: int, frames: int) -> Path:
-    """Synthetic fleet sessions at 320x320 ingested into 16-sample train shards."""
-    write_dataset(
-        SynthConfig(
-            num_sequences=sessions,
-            num_frames=frames,
-            width=320,
-            height=320,
-            seed=7,
-            path="procedural",
-            num_movers=1,
-        ),
-        "sessions",
-        root / "src",
-        workers=2,
-    )
-    out = root / "shards"
-    options = IngestOptions(jpeg_quality=JPEG_QUALITY, max_samples_per_shard=16, val_fraction=0.0)
-    ingest_sequential("sessions", root / "src", str(out), options)
-    return out
-
-
-def samples_per_second(loader, num_batches: int, batch_size: int) -> float:
-    """Samples/s of a loader yielding ``num_batches``, after its first batch (worker start-up)."""
-    iterator = iter(loader)
-    next(iterator)  # workers started, first batch decoded: not part of the rate
-    start = time.perf_counter()
-    count = sum(1 for _ in iterator)
-    assert count == num_batches - 1
-    return count * batch_size / (time.perf_counter() - start)
 
 
 def benchmark_loader(quick: bool) -> str:

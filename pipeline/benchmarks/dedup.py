@@ -4,7 +4,7 @@ Renders labelled synthetic ``sessions`` (their ground truth says which frames ha
 ego-motion) into a temp dir, sweeps the thresholds of the paper's payload-size rule and of
 the thumbnail check against that truth, and times the payload parse and the decision on JPEG
 bytes already in memory. ``benchmark_dedup`` returns a Markdown body for BENCHMARKS.md;
-``python -m jobs.bench_dedup [--quick]`` prints it.
+``python -m pipeline.benchmarks.dedup [--quick]`` prints it.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ingest import kitti_gt
-from jobs.benchmark import median_seconds
+from pipeline.benchmarks.common import median_seconds
 from pipeline.metrics import (
     ALIGN_MODES,
     ate_umeyama,

@@ -32,10 +32,9 @@ from pathlib import Path
 
 import ray
 import torch
-from mlflow.tracking import MlflowClient
 
-from jobs.bench_loader import make_bench_shards, samples_per_second
 from pipeline import tracking
+from pipeline.benchmarks.common import make_bench_shards, samples_per_second
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import TrainConfig, config_from_dict, load_config, to_dict
 from pipeline.dataset import make_train_loader, shard_urls
@@ -210,7 +209,7 @@ def ray_step_s(shards: Path, cfg: TrainConfig, workers: int, steps: int, root: P
     )
     fit(cfg, job)
     tracker.end()
-    history = MlflowClient(tracking_uri=uri).get_metric_history(run_id, "step_time_s")
+    history = tracker.client.get_metric_history(run_id, "step_time_s")
     windows = [m.value for m in sorted(history, key=lambda m: m.step)]
     return statistics.median(windows[WARMUP_WINDOWS:])
 

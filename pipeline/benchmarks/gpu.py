@@ -26,8 +26,7 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 
-from jobs.bench_loader import make_bench_shards, samples_per_second
-from jobs.bench_model import random_batch
+from pipeline.benchmarks.common import make_bench_shards, random_batch, samples_per_second
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import load_config
 from pipeline.dataset import make_train_loader, shard_urls

@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from jobs.benchmark import code_line, write_section
+from pipeline.benchmarks.common import code_line, write_section
 
 
 def _git(repo: Path, *args: str) -> str:
