@@ -71,6 +71,7 @@ from pipeline.dataset import batches_per_epoch
 from pipeline.evaluation import evaluate_sequence, mean_depth_metrics, score_trajectory
 from pipeline.inference import load_model
 from pipeline.job_output import job_result
+from pipeline.metric_names import logged_name
 from pipeline.metrics import STRAIGHT_AHEAD_STEP, depth_errors, format_metric
 from pipeline.model_evaluation import JPEG_QUALITY, eval_frame, sequence_refs
 from pipeline.validation import DEPTH_VARIATION, FLAT_DEPTH_CV, STRIDE2_RATIO
@@ -265,9 +266,9 @@ def reuse_arm(name: str, run_id: str, overrides: list[str], data: dict[str, Path
         workers=int(run.data.params["job.workers"]),
         batch_size=int(run.data.params["optim.batch_size"]),
     )
-    epochs = client.get_metric_history(run_id, "epoch")
+    epochs = client.get_metric_history(run_id, logged_name("epoch"))
     first_epoch = min((m.step for m in epochs), default=None)
-    steps = max(m.step for m in client.get_metric_history(run_id, "loss"))
+    steps = max(m.step for m in client.get_metric_history(run_id, logged_name("loss")))
     # A run shorter than an epoch has no epoch metric; it must then be shorter than this
     # data's epoch, which is all that can be checked.
     if first_epoch != expected and not (first_epoch is None and steps < expected):
@@ -369,7 +370,7 @@ def _cell(metrics: dict[str, float], key: str, digits: int = 3) -> str:
 
 def _history(client: MlflowClient, run_id: str, key: str) -> list[Any]:
     """A run's logged values of metric ``key``, in step order."""
-    return sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)
+    return sorted(client.get_metric_history(run_id, logged_name(key)), key=lambda m: m.step)
 
 
 def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
@@ -399,7 +400,9 @@ def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
         ax.set(xlabel="step", ylabel=label)
         ax.grid(alpha=0.3)
     # The same validation chains under a constant straight-ahead step: the line to get below.
-    straight = client.get_metric_history(runs[0].run_id, "val_ate5_straight") if runs else []
+    straight = (
+        client.get_metric_history(runs[0].run_id, logged_name("val_ate5_straight")) if runs else []
+    )
     if straight:
         axes[0].axhline(straight[-1].value, color="0.4", linestyle="--", linewidth=1,
                         label="constant straight-ahead")  # fmt: skip

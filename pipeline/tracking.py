@@ -55,9 +55,10 @@ from pipeline.tracking_store import dashboard_command as dashboard_command
 from pipeline.tracking_store import default_tracking_uri as default_tracking_uri
 from pipeline.tracking_store import resolve_tracking_uri as resolve_tracking_uri
 
-RUN_FINISHED, RUN_FAILED, RUN_RUNNING = "FINISHED", "FAILED", "RUNNING"
+RUN_FINISHED, RUN_FAILED, RUN_RUNNING, RUN_KILLED = "FINISHED", "FAILED", "RUNNING", "KILLED"
 DATASET_CONTEXT_TAG = "mlflow.data.context"  # what mlflow.log_input(context=...) sets
 INGEST_CONTEXT = "ingest"
+SYSTEM_METRICS_INTERVAL_S = 10.0  # mlflow's default sampling interval
 SUMMARY_FILE = "summary.json"  # ingest.manifest.SUMMARY_FILE (pipeline may not import it)
 INGEST_COUNTS = ("frames", "kept", "redundant", "rejected", "samples")
 
@@ -132,6 +133,31 @@ class Tracker:
         self.client = MlflowClient(tracking_uri=uri)
         self.run_id: str | None = None
         self._last_step: dict[str, int] = {}
+        self._system: Any = None
+
+    def start_system_metrics(
+        self, node: str | None = None, interval_s: float = SYSTEM_METRICS_INTERVAL_S
+    ) -> None:
+        """Log mlflow's system metrics of this process's machine every ``interval_s`` seconds
+        (``system/cpu_utilization_percentage``, memory, disk, network; GPU where NVML is
+        installed), under ``system/<node>/`` when ``node`` is given; a resumed run continues
+        after its last system step. Stops by itself when the run stops running."""
+        from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+
+        self._system = SystemMetricsMonitor(
+            self._run(),
+            sampling_interval=interval_s,
+            resume_logging=True,
+            node_id=node,
+            tracking_uri=self.uri,
+        )
+        self._system.start()
+
+    def stop_system_metrics(self) -> None:
+        """Stop the system metrics (flushing what is buffered); harmless when none runs."""
+        if self._system is not None:
+            self._system.finish()
+            self._system = None
 
     def start(
         self, experiment: str, run_name: str | None = None, tags: Mapping[str, Any] | None = None
@@ -189,6 +215,17 @@ class Tracker:
             self.client.log_batch(run_id, metrics=batch)
         self._last_step.update(dict.fromkeys(fresh, step))
         return fresh
+
+    def register_model(self, model_uri: str, name: str, tags: Mapping[str, Any]) -> str:
+        """Register a logged model as a new version of ``name`` in the Model Registry (created
+        if needed), with ``tags`` on the version; returns the version number."""
+        import mlflow
+
+        mlflow.set_tracking_uri(self.uri)
+        version = mlflow.register_model(
+            model_uri, name, tags={key: str(value) for key, value in tags.items()}
+        )
+        return str(version.version)
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         """Copy a local file or folder into the run's artifacts."""
@@ -352,6 +389,14 @@ class NullTracker:
 
     run_id: str | None = None
 
+    def start_system_metrics(
+        self, node: str | None = None, interval_s: float = SYSTEM_METRICS_INTERVAL_S
+    ) -> None:
+        return None
+
+    def stop_system_metrics(self) -> None:
+        return None
+
     def start(
         self, experiment: str, run_name: str | None = None, tags: Mapping[str, Any] | None = None
     ) -> None:
@@ -378,6 +423,9 @@ class NullTracker:
     def log_pytorch_model(
         self, module: Any, name: str, input_example: tuple[Any, ...], requirements: list[str]
     ) -> str:
+        return ""
+
+    def register_model(self, model_uri: str, name: str, tags: Mapping[str, Any]) -> str:
         return ""
 
     def run_url(self) -> str:

@@ -43,6 +43,7 @@ from pipeline.dataset import (
     make_val_loader,
     shard_urls,
 )
+from pipeline.metric_names import logged_metrics
 from pipeline.progress import start_board
 from pipeline.runtime import tune_cpu_runtime
 from pipeline.tracking import NullTracker, Tracker
@@ -175,6 +176,8 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
         if job.tracking_uri and job.mlflow_run_id:
             tracker = Tracker(job.tracking_uri)
             tracker.resume(job.mlflow_run_id)
+            # CPU, memory, disk, network (GPU with nvml) of rank 0's node, under system/.
+            tracker.start_system_metrics(node=None if world == 1 else "rank0")
             # What a worker really got: oversubscribed threads are a common silent slowdown.
             tracker.set_tags(
                 {
@@ -221,6 +224,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
                 # replay the same steps into the same collapse. Every rank stops here (under
                 # DDP they all see the same all-reduced gradients) and the driver fails the job.
                 ray.get(board.post_collapse.remote(rank, str(error)))
+                tracker.stop_system_metrics()
                 return
             finished = time.perf_counter()
             window.add(finished - waited_since, started - waited_since)
@@ -229,12 +233,12 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
             if state.step % steps_per_epoch == 0:
                 state.epoch += 1
                 epoch_time = {"epoch_time_s": finished - epoch_start, "epoch": state.epoch}
-                tracker.log_metrics(epoch_time, state.step)
+                tracker.log_metrics(logged_metrics(epoch_time), state.step)
                 epoch_start = finished
             last = state.step == total
             if state.step % schedule.log_every == 0 or last:
                 metrics = {**terms, **learning_rates(optimizer), **window.drain(batch_size)}
-                fresh = tracker.log_metrics(metrics, state.step)
+                fresh = tracker.log_metrics(logged_metrics(metrics), state.step)
                 if board is not None:
                     board.post.remote(
                         rank, state.step, terms["loss"], metrics.get("samples_per_s"), last
@@ -243,7 +247,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
                     tracker.log_image(sample_panel(model, batch), "samples", state.step)
             if state.step % schedule.checkpoint_every == 0 or last:
                 validation = _validate(deployed, val_urls, cfg, device) if val_urls else {}
-                tracker.log_metrics(validation, state.step)
+                tracker.log_metrics(logged_metrics(validation), state.step)
                 if board is not None and validation:
                     board.post_validation.remote(validation)
                 _report(
@@ -252,6 +256,7 @@ def train_loop_per_worker(config: dict[str, Any]) -> None:
             if state.step >= total:
                 break
             waited_since = time.perf_counter()
+    tracker.stop_system_metrics()
 
 
 def _validate(

@@ -7,6 +7,7 @@ second; the job itself (``pipeline.training_job``: torch, Ray, mlflow) is import
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from pipeline import cli
@@ -15,6 +16,7 @@ from pipeline.config import PRESETS
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_STORAGE = REPO_ROOT / "data" / "runs"
+EXIT_INTERRUPTED = 130  # 128 + SIGINT
 DEFAULT_SHARDS = {"pretrain": REPO_ROOT / "data" / "shards" / "d1m", "finetune": None}
 
 
@@ -86,6 +88,13 @@ def build_parser(stage: str, description: str) -> argparse.ArgumentParser:
     )
     p.add_argument("--no-mlflow", action="store_true", help="track nothing")
     p.add_argument(
+        "--register-model",
+        default=None,
+        metavar="NAME",
+        help="register the final depth and pose models in the mlflow Model Registry as "
+        "NAME-depth and NAME-pose, tagged with the run, its data and what it started from",
+    )
+    p.add_argument(
         "--worker-logs", action="store_true", help="stream Ray worker logs to this terminal"
     )
     return p
@@ -94,9 +103,13 @@ def build_parser(stage: str, description: str) -> argparse.ArgumentParser:
 def main(stage: str, description: str, argv: list[str] | None = None) -> int:
     """Parse, then run the job; a user error is one line and exit 2."""
     args = build_parser(stage, description).parse_args(argv)
-    from pipeline.training_job import JobError, run_job  # torch and Ray load here
-
     try:
-        return run_job(stage, args)
-    except JobError as error:
-        return cli.fail(stage, str(error))
+        from pipeline.training_job import JobError, run_job  # torch and Ray load here
+
+        try:
+            return run_job(stage, args)
+        except JobError as error:
+            return cli.fail(stage, str(error))
+    except KeyboardInterrupt:  # before training started (the job handles it after)
+        print(f"\n{stage}: interrupted before training started", file=sys.stderr)
+        return EXIT_INTERRUPTED

@@ -22,7 +22,9 @@ import json
 import os
 import sys
 import tempfile
+import threading
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +74,7 @@ DATA_BY_SOURCE = {
 RUN_STATE_FILE = "mlflow_run.json"  # in <storage>/<run name>/: which mlflow run this job is
 MODEL_DEPTH, MODEL_POSE = "depth", "pose"
 EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a process ended by Ctrl-C
 HASH_CHARS = 10
 
 
@@ -296,6 +299,8 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
     data = args.data or DATA_BY_SOURCE.get(summary.get("parameters", {}).get("source"), "data")
     experiment = args.experiment or f"{stage}-{data}"
 
+    if args.register_model and args.no_mlflow:
+        raise JobError("--register-model needs mlflow: drop --no-mlflow")
     uri = None
     if not args.no_mlflow:
         try:
@@ -381,10 +386,15 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         board = start_board()
         printer = ProgressPrinter(board, cfg.optim.batch_size).start()
         try:
-            result = fit(cfg, job, board)
+            result = interruptible(lambda: fit(cfg, job, board))
         finally:
             printer.stop()
         models = log_final(tracker, result, cfg)
+        registered = (
+            register_models(tracker, models, args.register_model, tags)
+            if args.register_model and run_id is not None
+            else {}
+        )
     except JobError:
         tracker.end(tracking.RUN_FAILED)
         raise
@@ -396,13 +406,23 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
             f"same steps (mlflow run {run_id} marked failed)"
         )
         return EXIT_FAILED
+    except KeyboardInterrupt:
+        tracker.end(tracking.RUN_KILLED)
+        say(
+            f"\n{stage}: interrupted; stopping the workers. The same command resumes from the "
+            f"last checkpoint in {run_dir}"
+            + (f" (mlflow run {run_id} marked killed)" if run_id is not None else "")
+        )
+        return EXIT_INTERRUPTED
     except Exception:
         tracker.end(tracking.RUN_FAILED)
         say(traceback.format_exc())
         say(f"{stage}: FAILED (mlflow run {run_id} marked failed)")
         return EXIT_FAILED
     finally:
-        if started_ray:
+        # Ends the embedded Ray, or disconnects from a cluster, which ends this driver's
+        # controller and its workers with it.
+        if started_ray or ray.is_initialized():
             ray.shutdown()
     tracker.end(tracking.RUN_FINISHED)
     metrics = result.metrics or {}
@@ -415,9 +435,59 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
     if best is not None:
         print(f"{RESULT_BEST}{best.path}")  # lowest validation loss
     if run_id is not None:
-        print(f"{RESULT_RUN}{run_id}; models {', '.join(models.values())}")
+        described = [
+            f"{kind} {models[kind]}"
+            + (f" (registered as {registered[kind]})" if kind in registered else "")
+            for kind in (MODEL_DEPTH, MODEL_POSE)
+            if kind in models
+        ]
+        print(f"{RESULT_RUN}{run_id}; models: {', '.join(described)}")
         print(f"dashboard: {tracking.dashboard_command(uri)}", flush=True)
     return 0
+
+
+def interruptible(fn: Callable[[], Any]) -> Any:
+    """``fn()`` in a worker thread, while this (main) thread waits for it and takes Ctrl-C.
+
+    Ray Train handles SIGINT itself when ``fit`` runs in the main thread: it asks the
+    controller to abort and waits in the signal handler, which hangs while workers are still
+    starting and takes three Ctrl-C to give up. From another thread it installs no handler,
+    and a Ctrl-C here is a ``KeyboardInterrupt`` that the job turns into a clean stop.
+    """
+    outcome: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            outcome["value"] = fn()
+        except BaseException as error:  # handed to the main thread as is
+            outcome["error"] = error
+
+    thread = threading.Thread(target=target, name="fit", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(timeout=0.5)
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
+def register_models(
+    tracker: tracking.Tracker | tracking.NullTracker,
+    models: dict[str, str],
+    name: str,
+    tags: dict[str, Any],
+) -> dict[str, str]:
+    """Register each logged model (depth, pose) as ``<name>-<kind>`` with the run's lineage
+    tags (stage, data digest, shards, code version, what it started from) and its run id;
+    returns ``"<name>-<kind> v<version>"`` by kind."""
+    lineage = {key: value for key, value in tags.items() if not key.startswith("mlflow.")}
+    registered = {}
+    for kind, model_uri in models.items():
+        version = tracker.register_model(
+            model_uri, f"{name}-{kind}", {**lineage, "run_id": tracker.run_id, "model": kind}
+        )
+        registered[kind] = f"{name}-{kind} v{version}"
+    return registered
 
 
 def _log_config_artifact(

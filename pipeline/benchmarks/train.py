@@ -38,6 +38,7 @@ from pipeline.benchmarks.common import make_bench_shards, samples_per_second
 from pipeline.build import build_optimizer, build_sfm_model
 from pipeline.config import TrainConfig, config_from_dict, load_config, to_dict
 from pipeline.dataset import make_train_loader, shard_urls
+from pipeline.metric_names import logged_name
 from pipeline.runtime import tune_cpu_runtime
 from pipeline.train_loop import DDP_OPTIONS, JobSpec, fit, set_grad_allreduce, train_step
 
@@ -209,7 +210,7 @@ def ray_step_s(shards: Path, cfg: TrainConfig, workers: int, steps: int, root: P
     )
     fit(cfg, job)
     tracker.end()
-    history = tracker.client.get_metric_history(run_id, "step_time_s")
+    history = tracker.client.get_metric_history(run_id, logged_name("step_time_s"))
     windows = [m.value for m in sorted(history, key=lambda m: m.step)]
     return statistics.median(windows[WARMUP_WINDOWS:])
 

@@ -87,8 +87,9 @@ def test_ingest_to_s3_train_from_s3_track_over_http(tmp_path: Path) -> None:
         run = train[0]
         assert run.data.tags["shards"] == SHARDS
         assert run.data.tags["ingest_run_id"] == ingest_run.info.run_id
-        assert [m.step for m in client.get_metric_history(run.info.run_id, "loss")] == [1, 2, 3, 4]
-        assert "val_loss" in run.data.metrics
+        history = client.get_metric_history(run.info.run_id, "train/loss")
+        assert [m.step for m in history] == [1, 2, 3, 4]
+        assert "val/loss" in run.data.metrics
         artifacts = {a.path for a in client.list_artifacts(run.info.run_id, "checkpoint/last")}
         assert "checkpoint/last/checkpoint.pt" in artifacts
         local = client.download_artifacts(ingest_run.info.run_id, "summary.json", str(tmp_path))

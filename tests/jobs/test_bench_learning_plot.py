@@ -24,6 +24,7 @@ from jobs.bench_learning import (
 from pipeline import tracking
 from pipeline.benchmarks.common import main_run_entry, main_run_map, seed_list
 from pipeline.config import load_config, to_flat_dict
+from pipeline.metric_names import logged_metrics
 
 
 def test_curves_figure_is_drawn_from_a_real_store_with_a_baseline_metric(tmp_path: Path) -> None:
@@ -32,10 +33,11 @@ def test_curves_figure_is_drawn_from_a_real_store_with_a_baseline_metric(tmp_pat
     tracker = tracking.Tracker(uri)
     run_id = tracker.start("learning-benchmark-test", run_name="arm")
     for step, ate in ((100, 0.08), (200, 0.05), (300, 0.03)):
-        tracker.log_metrics(
-            {"val_ate5_mean": ate, "val_ate5_straight": 0.045, "val_abs_rel": 0.3,
-             "val_inv_depth_cv": 0.9, "val_photometric": 0.06, "val_yaw_gain": ate * 10,
-             "val_stride2_step_ratio": 0.06 / ate, "val_stride2_step_ratio_true": 1.99},
+        tracker.log_metrics(  # under the names training logs them by
+            logged_metrics(
+                {"val_ate5_mean": ate, "val_ate5_straight": 0.045, "val_abs_rel": 0.3,
+                 "val_inv_depth_cv": 0.9, "val_photometric": 0.06, "val_yaw_gain": ate * 10,
+                 "val_stride2_step_ratio": 0.06 / ate, "val_stride2_step_ratio_true": 1.99}),
             step,
         )  # fmt: skip
     tracker.end()
@@ -57,7 +59,7 @@ def test_flat_depth_verdict_names_the_runs_whose_last_validation_is_flat(tmp_pat
         tracker = tracking.Tracker(uri)
         run_id = tracker.start("learning-benchmark-test", run_name=name)
         for step, value in zip((100, 200), curve, strict=True):
-            tracker.log_metrics({"val_inv_depth_cv": value}, step)
+            tracker.log_metrics(logged_metrics({"val_inv_depth_cv": value}), step)
         tracker.end()
         arms.append(ArmRun(name, 200, 1.0, "ckpt", "ckpt", run_id))
     verdict = _flat_depth_verdict(arms, uri)

@@ -124,6 +124,9 @@ def test_the_dashboard_shows_the_demo_runs_charts_and_images(tmp_path: Path) -> 
         finetune = _run_of(client, "finetune-kitti")
         evaluation = _run_of(client, "evaluate")
         assert client.get_run(finetune[1]).data.tags["init_from_run_id"] == pretrain[1]
+        # mlflow's system metrics of rank 0's node, beside the training metrics.
+        logged = client.get_run(pretrain[1]).data.metrics
+        assert any(key.startswith("system/") and "cpu_utilization" in key for key in logged)
         panels = [a.path for a in client.list_artifacts(finetune[1], "images")]
         panel = next(p for p in panels if p.endswith(".png"))
         plot = "09/odometry.png"
@@ -131,12 +134,13 @@ def test_the_dashboard_shows_the_demo_runs_charts_and_images(tmp_path: Path) -> 
             # The pre-train runs and their metric charts (loss terms, validation metrics).
             "pretrain-runs": (
                 f"#/experiments/{pretrain[0]}/runs?compareRunsMode=CHART",
-                [pretrain[2], "photometric", "val_ate5_mean", "samples_per_s"],
+                [pretrain[2], "train/photometric", "val/ate5_mean", "perf/samples_per_s"],
             ),
-            # The fine-tune run's charts, with its lineage note to the pre-train.
+            # The fine-tune run's charts, in the sections of their prefixes (train, grad, lr,
+            # perf, val), with its lineage note to the pre-train.
             "finetune-metrics": (
                 f"#/experiments/{finetune[0]}/runs/{finetune[1]}/model-metrics",
-                [finetune[2], "photometric", "val_abs_rel", "samples"],
+                [finetune[2], "train/photometric", "val/abs_rel", "grad/pose_net", "lr/pose_net"],
             ),
             # The logged sample panel: input, inverse depth, warped source, auto-mask.
             "finetune-depth-panel": (

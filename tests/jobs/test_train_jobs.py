@@ -36,6 +36,7 @@ from pipeline import tracking
 from pipeline.checkpoint import load_checkpoint
 from pipeline.config import load_config
 from pipeline.job_output import job_result
+from pipeline.metric_names import logged_name
 from pipeline.progress import start_board
 from pipeline.train_loop import JobSpec, TrainingCollapsedError, fit
 from pipeline.training_job import JobError, check_cluster
@@ -117,7 +118,8 @@ def _only_run(client: MlflowClient, experiment: str):
 
 
 def _steps(client: MlflowClient, run_id: str, key: str) -> list[int]:
-    return [m.step for m in client.get_metric_history(run_id, key)]
+    """The steps at which training metric ``key`` was logged (under its grouped name)."""
+    return [m.step for m in client.get_metric_history(run_id, logged_name(key))]
 
 
 def _artifact_paths(client: MlflowClient, run_id: str, path: str | None = None) -> set[str]:
@@ -152,13 +154,15 @@ def test_pretrain_finetune_and_resubmission(data: dict[str, Path], tmp_path: Pat
     assert run.data.tags["dataset_digest"] == summary["digest"]
     assert run.inputs.dataset_inputs[0].dataset.digest == summary["digest"][:36]
     assert _steps(client, run_id, "loss") == [2, 4, 6, 8]
-    for key in ("photometric", "smoothness", "lr_depth_net", "lr_pose_net", "samples_per_s"):
+    for key in ("train/photometric", "train/smoothness", "lr/depth_net", "lr/pose_net",
+                "perf/samples_per_s", "grad/norm", "grad/pose_net_rgb_input"):  # fmt: skip
         assert key in run.data.metrics, key
+    assert not [key for key in run.data.metrics if "/" not in key], "every metric is grouped"
     # Validation on the held-out session at every checkpoint, with the pose net's ATE.
     assert _steps(client, run_id, "val_loss") == [4, 8]
-    assert np.isfinite(run.data.metrics["val_ate5_mean"])
+    assert np.isfinite(run.data.metrics["val/ate5_mean"])
     # The job names the kept checkpoint of lowest validation loss.
-    val_loss = {m.step: m.value for m in client.get_metric_history(run_id, "val_loss")}
+    val_loss = {m.step: m.value for m in client.get_metric_history(run_id, "val/loss")}
     printed = job_result(out.stdout)
     assert printed["run_id"] == run_id
     best_step = load_checkpoint(printed["best_checkpoint"])["state"]["step"]
@@ -175,8 +179,9 @@ def test_pretrain_finetune_and_resubmission(data: dict[str, Path], tmp_path: Pat
     depth = mlflow.pytorch.load_model(f"runs:/{run_id}/depth")
     assert depth(images).shape == (3, 1, HEIGHT, WIDTH)
 
-    # Fine-tune on the KITTI-layout shards from the pre-train's mlflow run id.
-    _run_job(
+    # Fine-tune on the KITTI-layout shards from the pre-train's mlflow run id, and register
+    # its models.
+    tuned = _run_job(
         "finetune.py",
         "--shards",
         str(data["kitti"]),
@@ -184,9 +189,19 @@ def test_pretrain_finetune_and_resubmission(data: dict[str, Path], tmp_path: Pat
         run_id,
         "--max-steps",
         "4",
+        "--register-model",
+        "vo",
         *common,
     )
     finetune = _only_run(client, "finetune-kitti")
+    (line,) = [ln for ln in tuned.stdout.splitlines() if ln.startswith("mlflow: run ")]
+    assert "; models: depth models:/" in line and "(registered as vo-depth v1)" in line
+    assert ", pose models:/" in line and "(registered as vo-pose v1)" in line
+    for kind in ("depth", "pose"):
+        version = client.get_model_version(f"vo-{kind}", "1")
+        assert version.tags["run_id"] == finetune.info.run_id
+        assert version.tags["init_from_run_id"] == run_id and version.tags["model"] == kind
+        assert version.tags["dataset_digest"] == finetune.data.tags["dataset_digest"]
     assert finetune.info.status == "FINISHED"
     assert finetune.data.tags["init_from_run_id"] == run_id
     assert finetune.data.tags["init_from_experiment"] == "pretrain-d1m"

@@ -3,8 +3,11 @@ range-checked, user errors in one line."""
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -55,3 +58,50 @@ def test_missing_shards_are_one_line(tmp_path: Path) -> None:
     assert done.returncode == 2
     (line,) = done.stderr.strip().splitlines()
     assert line.startswith(f"pretrain: error: {tmp_path / 'none'}")
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_ctrl_c_stops_a_training_job_cleanly(tmp_path: Path) -> None:
+    """Ctrl-C in a terminal (SIGINT to the whole foreground process group) while the job
+    trains: it stops within seconds with exit 130 and one line saying how to resume, no
+    traceback and no Ray process left behind."""
+    from ingest.run import ingest_sequential
+    from ingest.session import IngestOptions
+    from ingest.synthetic import SynthConfig, write_dataset
+
+    write_dataset(SynthConfig(num_sequences=3, num_frames=12, width=64, height=64, seed=1),
+                  "sessions", tmp_path / "src")  # fmt: skip
+    ingest_sequential("sessions", tmp_path / "src", str(tmp_path / "shards"),
+                      IngestOptions(val_sessions=("session_0002",)))  # fmt: skip
+    command = [sys.executable, "jobs/pretrain.py", "--shards", str(tmp_path / "shards"),
+               "--no-mlflow", "--storage", str(tmp_path / "runs"), "--set", "optim.epochs=400",
+               "--set", "data.height=64", "--set", "data.width=64"]  # fmt: skip
+    job = subprocess.Popen(
+        command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,  # its own group, as a terminal's foreground job
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(job.stderr), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 240
+    while not any(line.startswith("step ") for line in lines) and time.monotonic() < deadline:
+        assert job.poll() is None, "".join(lines)
+        time.sleep(0.5)
+    assert any(line.startswith("step ") for line in lines), "training never started"
+    os.killpg(job.pid, signal.SIGINT)
+    started = time.monotonic()
+    try:
+        code = job.wait(timeout=60)
+    finally:
+        if job.poll() is None:
+            os.killpg(job.pid, signal.SIGKILL)
+    reader.join(timeout=10)
+    err = "".join(lines)
+    assert code == 130, err[-3000:]
+    assert time.monotonic() - started < 30
+    assert "pretrain: interrupted; stopping the workers. The same command resumes" in err
+    assert "Traceback" not in err and "***" not in err
+    time.sleep(3)
+    assert subprocess.run(["pgrep", "-g", str(job.pid)], capture_output=True).stdout == b""
