@@ -18,6 +18,8 @@ from ingest.sources.common import Intrinsics, Rejection, numbered_files, validat
 from ingest.sources.kitti_odometry import CALIB_FILE, read_calibration
 from ingest.sources.sessions import INTRINSICS_FILE, read_intrinsics_json
 
+DEFAULT_FPS = 10.0  # KITTI's and the fleet cameras' rate, when neither times nor a video tell
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 JPEG_SUFFIXES = (".jpg", ".jpeg")
 K_VALUES = 9

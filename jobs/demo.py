@@ -44,6 +44,7 @@ import subprocess
 import time
 from dataclasses import dataclass
 
+from pipeline import cli
 from pipeline.job_output import job_result
 
 REPO = Path(__file__).resolve().parents[1]
@@ -142,9 +143,7 @@ def last_run_id(output: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = argparse.ArgumentParser(prog="demo", description=__doc__, formatter_class=cli.HelpFormatter)
     p.add_argument("--scale", type=int, default=1, help="multiplies frames and steps")
     p.add_argument("--keep-ray", action="store_true", help="leave the Ray head running")
     p.add_argument("--quick", action="store_true", help="plumbing size (about 3 minutes)")

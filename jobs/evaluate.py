@@ -42,6 +42,7 @@ prepare_process()  # before anything imports ray
 
 import argparse
 
+from pipeline import cli
 from pipeline.metrics import ALIGN_DESCRIPTIONS, ALIGN_MODES, SNIPPET_PROTOCOLS
 from pipeline.trajectory import DEFAULT_MAX_TIME_DIFF_S, FORMATS
 from pipeline.trajectory_evaluation import evaluate_files
@@ -49,7 +50,7 @@ from pipeline.trajectory_evaluation import evaluate_files
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="evaluate", description=__doc__, formatter_class=cli.HelpFormatter
     )
     formats = ["auto", *FORMATS]
     p.add_argument("--gt", type=Path, help="ground-truth trajectory file")

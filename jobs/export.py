@@ -26,18 +26,22 @@ prepare_process()  # before anything imports ray
 
 import argparse
 
-from pipeline.export_job import export_run
+from pipeline import cli
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="export", description=__doc__, formatter_class=cli.HelpFormatter
     )
     p.add_argument("--run", required=True, help="mlflow run id or checkpoint folder")
-    p.add_argument("--out", required=True, type=Path)
+    p.add_argument(
+        "--out", required=True, type=Path, help="folder for depth.pt2, pose.pt2, export.json"
+    )
     p.add_argument("--check", action="store_true", help="compare the programs with eager")
     p.add_argument("--mlflow-uri", default=None, help="for a run id (default: env / local)")
     args = p.parse_args(argv)
+    from pipeline.export_job import export_run  # torch and mlflow load here
+
     return export_run(args)
 
 

@@ -64,15 +64,19 @@ prepare_process()  # before anything imports ray
 
 import argparse
 
-from pipeline.infer_job import DEFAULT_FPS, run_inference
-from pipeline.inference import DEFAULT_BATCH
+from ingest.footage import DEFAULT_FPS
+from pipeline import cli
+
+# pipeline.inference.DEFAULT_BATCH, written out here so that --help needs no torch (a test
+# pins the two together).
+BATCH_DEFAULT = 16
 
 EXIT_BAD_INPUT = 2  # argparse's status for a bad command line; a bad input file is the same
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="infer", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="infer", description=__doc__, formatter_class=cli.HelpFormatter
     )
     p.add_argument("--run", required=True, help="mlflow run id, or a checkpoint folder / file")
     p.add_argument(
@@ -86,7 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, type=Path, help="output folder (created)")
     p.add_argument(
-        "--batch", type=int, default=DEFAULT_BATCH, help="frames per network pass (%(default)s)"
+        "--batch",
+        type=cli.at_least(1),
+        default=BATCH_DEFAULT,
+        help="frames per network pass",
     )
     p.add_argument("--mlflow-uri", default=None, help="tracking store of a --run id")
     p.add_argument(
@@ -102,10 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.batch < 1:
-        parser.error(f"--batch must be >= 1, got {args.batch}")
     if args.fps is not None and not args.fps > 0:
         parser.error(f"--fps must be > 0, got {args.fps}")
+    from pipeline.infer_job import run_inference  # torch and mlflow load here
+
     try:
         summary = run_inference(args)
     except (OSError, ValueError) as error:  # InputError, checkpoint, trajectory and store errors

@@ -34,6 +34,7 @@ from ingest.synthetic import (
     parse_size,
     write_dataset,
 )
+from pipeline import cli
 
 DEFAULTS = SynthConfig()
 
@@ -41,7 +42,7 @@ DEFAULTS = SynthConfig()
 def build_parser() -> argparse.ArgumentParser:
     """The command line (defaults come from ``SynthConfig``)."""
     p = argparse.ArgumentParser(
-        prog="synth", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="synth", description=__doc__, formatter_class=cli.HelpFormatter
     )
     p.add_argument("--layout", required=True, choices=LAYOUTS, help="on-disk layout to write")
     p.add_argument("--out", required=True, type=Path, help="dataset root folder")

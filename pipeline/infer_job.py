@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from ingest.footage import (
+    DEFAULT_FPS,
     Footage,
     InputError,
     find_intrinsics,
@@ -44,7 +45,6 @@ from pipeline.trajectory import (
 )
 from pipeline.validation import colorize
 
-DEFAULT_FPS = 10.0  # KITTI's and the fleet cameras' rate, when neither times nor a video tell
 # K for another size is rescaled only for a pure resize; a different aspect means a crop.
 ASPECT_TOLERANCE = 0.01
 FRAME_NAME = "{:06d}"
