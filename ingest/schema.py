@@ -21,7 +21,8 @@ storing each kept frame in up to three samples. Members of sample ``KEY``:
   depth-benchmark convention (metres x 256, 0 = no value).
 
 ``KEY`` is ``f"{session}__{t:08d}"`` with every character outside ``[A-Za-z0-9_-]`` of the
-session name replaced by ``-`` (webdataset splits member names at the first dot). The plain
+session name replaced by ``-`` (webdataset splits member names at the first dot); a snippet
+whose contexts are ``k > 1`` kept frames away (``ingest.snippets``) appends ``__k<k>``. The plain
 ``webdataset.WebDataset`` reads these shards with no project code (``.decode()`` handles
 ``.jpg``, ``.npy``, ``.json`` and ``.png``).
 """
@@ -60,11 +61,13 @@ FATE_REJECTED = "rejected"
 FATES = (FATE_KEPT, FATE_REDUNDANT, FATE_REJECTED)
 
 
-def sample_key(session: str, frame_index: int) -> str:
-    """The webdataset key of the sample whose target is ``frame_index`` of ``session``."""
+def sample_key(session: str, frame_index: int, stride: int = 1) -> str:
+    """The webdataset key of the sample whose target is ``frame_index`` of ``session``, with
+    its contexts ``stride`` kept frames away (``__k<stride>`` appended for strides above 1)."""
     if frame_index < 0:
         raise ValueError(f"frame index must be >= 0, got {frame_index}")
-    return f"{_KEY_UNSAFE.sub('-', session)}__{frame_index:08d}"
+    suffix = "" if stride == 1 else f"__k{stride}"
+    return f"{_KEY_UNSAFE.sub('-', session)}__{frame_index:08d}{suffix}"
 
 
 @dataclass(frozen=True)
@@ -93,10 +96,11 @@ class ShardSample:
     source: str
     poses: np.ndarray | None = None
     depth: np.ndarray | None = None
+    stride: int = 1  # the contexts are this many kept frames away (ingest.snippets)
 
     @property
     def key(self) -> str:
-        return sample_key(self.session, self.frame_indices[1])
+        return sample_key(self.session, self.frame_indices[1], self.stride)
 
 
 @functools.cache

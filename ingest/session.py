@@ -67,6 +67,16 @@ class IngestOptions:
     # Sessions longer than this are ingested in chunks (ingest.sources.chunk_session); 0: never.
     # 1000 frames = 100 s at 10 Hz, ~400 MB of full-resolution fleet JPEGs in one task.
     chunk_frames: int = 1000
+    # Train-split snippets at each of these strides (ingest.snippets; 1 first: the paper's
+    # (t-1, t, t+1)); the val split keeps stride 1 for validation's chained trajectories.
+    snippet_strides: tuple[int, ...] = (1,)
+
+    def __post_init__(self) -> None:
+        strides = self.snippet_strides
+        if not strides or strides[0] != 1 or len(set(strides)) != len(strides) or min(strides) < 1:
+            raise ValueError(
+                f"snippet_strides must start with 1 and hold distinct strides >= 1, got {strides}"
+            )
 
 
 @dataclass(frozen=True)
@@ -223,7 +233,12 @@ def ingest_session(
         keep[usable] = decided.keep
         dedup_reasons = dict(zip(usable.tolist(), decided.reasons, strict=True))
     times = np.array([f.timestamp_s if f.timestamp_s is not None else np.nan for f in checked])
-    snippets = build_snippets(times, keep, max_gap_s=options.max_gap_s)  # (S, 3) indices
+    # Every stride in the train split; validation chains consecutive frames, so val keeps 1.
+    strides = options.snippet_strides if split == "train" else (1,)
+    snippets = [  # (stride, (S, 3) indices)
+        (stride, build_snippets(times, keep, max_gap_s=options.max_gap_s, stride=stride))
+        for stride in strides
+    ]
 
     stored: dict[int, tuple[bytes, np.ndarray, int, int, np.ndarray | None]] = {}
 
@@ -233,7 +248,11 @@ def ingest_session(
         return stored[i]
 
     def samples():
-        for prev, cur, nxt in snippets:
+        for stride, rows in snippets:
+            yield from stride_samples(stride, rows)
+
+    def stride_samples(stride: int, rows: np.ndarray):
+        for prev, cur, nxt in rows:
             parts = [frame_data(int(i)) for i in (prev, cur, nxt)]
             poses = [checked[int(i)].pose for i in (prev, cur, nxt)]
             yield ShardSample(
@@ -247,6 +266,7 @@ def ingest_session(
                 source=source,
                 poses=np.stack(poses) if all(p is not None for p in poses) else None,
                 depth=parts[1][4],
+                stride=stride,
             )
 
     shards = write_session_shards(
@@ -258,7 +278,10 @@ def ingest_session(
         max_bytes=options.max_bytes_per_shard,
     )
     where = {key: shard.name for shard in shards for key in shard.keys}
-    targets = {int(cur): sample_key(session, checked[int(cur)].index) for _, cur, _ in snippets}
+    # A frame's manifest row names its stride-1 sample (the paper's snippet; the first).
+    targets = {
+        int(cur): sample_key(session, checked[int(cur)].index) for _, cur, _ in snippets[0][1]
+    }
     rows = []
     for i, frame in enumerate(checked):
         fate = (

@@ -55,6 +55,16 @@ def _parse_size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
+def _strides(text: str) -> tuple[int, ...]:
+    try:
+        strides = tuple(int(part) for part in text.split(","))
+        IngestOptions(snippet_strides=strides)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error) if "snippet" in str(error) else
+                                         f"{text!r}: give strides like 1,2") from None  # fmt: skip
+    return strides
+
+
 def _absolute(location: str) -> str:
     # A Ray job's working directory is temporary: every path must be absolute.
     return location if "://" in location else str(Path(location).resolve())
@@ -153,6 +163,15 @@ def build_parser(description: str) -> argparse.ArgumentParser:
         "each; dedup restarts and no snippet spans a chunk boundary); 0: never ",
     )
     p.add_argument(
+        "--snippet-strides",
+        type=_strides,
+        default=",".join(map(str, DEFAULTS.snippet_strides)),
+        metavar="1[,K...]",
+        help="strides of the train split's snippets (t-k, t, t+k), in kept frames: '1,2' adds "
+        "snippets two kept frames apart, so the first image of a pose pair comes with more "
+        "than one step (the val split keeps 1)",
+    )
+    p.add_argument(
         "--workers",
         type=at_least(1),
         default=os.cpu_count(),
@@ -189,6 +208,7 @@ def options_from_args(args: argparse.Namespace) -> IngestOptions:
         val_fraction=args.val_fraction,
         val_sessions=tuple(name for name in args.val_sessions.split(",") if name),
         chunk_frames=args.chunk_frames,
+        snippet_strides=args.snippet_strides,
     )
 
 

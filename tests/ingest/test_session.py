@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 import webdataset as wds
 
 from ingest.manifest import (
@@ -197,3 +198,31 @@ def test_thumbnail_check_finds_a_noisy_stop_and_records_the_rule(tmp_path: Path)
         "payload_and_thumbnail_unchanged"
     }
     assert all(row["reason"] is None for row in result.rows if row["fate"] == "kept")
+
+
+def test_snippet_strides_add_train_samples_two_kept_frames_apart(tmp_path: Path) -> None:
+    # The same session as above: kept frames 0, 1, 2, 3, 7, 8, 9.
+    seeds = [0, 1, 2, 3, 3, 3, 3, 4, 5, 6]
+    frames = [frame(i, textured(s)) for i, s in enumerate(seeds)]
+    options = dataclasses.replace(OPTIONS, snippet_strides=(1, 2), max_samples_per_shard=100)
+    result = ingest_session(frames, source="sessions", root=str(tmp_path), options=options)
+    (shard,) = result.shards
+    samples = list(wds.WebDataset([str(tmp_path / shard.name)], shardshuffle=False))
+    indices = [json.loads(s["meta.json"])["frame_indices"] for s in samples]
+    # Stride 1 as before, then stride 2 over the kept frames, by hand.
+    assert indices == [[0, 1, 2], [1, 2, 3], [2, 3, 7], [3, 7, 8], [7, 8, 9],
+                       [0, 2, 7], [1, 3, 8], [2, 7, 9]]  # fmt: skip
+    assert [s["__key__"] for s in samples][5:] == [
+        "drive-1__00000002__k2", "drive-1__00000003__k2", "drive-1__00000007__k2"]  # fmt: skip
+    # A frame's manifest row names its stride-1 sample.
+    assert {row["key"] for row in result.rows if row["key"]} == {s["__key__"] for s in samples[:5]}
+    # The val split keeps stride 1 (validation chains consecutive frames).
+    val = ingest_session(frames, source="sessions", root=str(tmp_path / "val"),
+                         options=dataclasses.replace(options, val_fraction=1.0))  # fmt: skip
+    assert val.split == "val" and val.num_samples == 5
+
+
+def test_snippet_strides_must_start_with_one() -> None:
+    for strides in ((), (2,), (1, 1), (1, 0)):
+        with pytest.raises(ValueError, match="snippet_strides"):
+            IngestOptions(snippet_strides=strides)

@@ -87,3 +87,31 @@ def test_bad_arguments_are_errors() -> None:
         build_snippets(_times(4), np.ones(3, bool), max_gap_s=MAX_GAP_S)
     with pytest.raises(ValueError, match="max_gap_s"):
         build_snippets(_times(4), np.ones(4, bool), max_gap_s=0.0)
+
+
+def test_stride_two_takes_the_kept_frames_two_apart() -> None:
+    # Kept frames 0, 1, 3, 4, 5, 6 (2 is redundant): stride 2 pairs a target with the kept
+    # frames two kept frames away, worked out by hand.
+    keep = np.array([True, True, False, True, True, True, True])
+    snippets = build_snippets(_times(7), keep, max_gap_s=MAX_GAP_S, stride=2)
+    np.testing.assert_array_equal(snippets, [[0, 3, 5], [1, 4, 6]])
+
+
+def test_stride_two_never_spans_a_gap() -> None:
+    times = np.array([0.0, 0.25, 0.5, 0.75, 2.0, 2.25, 2.5, 2.75, 3.0])  # a 1.25 s gap after 3
+    snippets = build_snippets(times, np.ones(9, bool), max_gap_s=MAX_GAP_S, stride=2)
+    np.testing.assert_array_equal(snippets, [[4, 6, 8]])
+    assert build_snippets(times[:4], np.ones(4, bool), max_gap_s=MAX_GAP_S, stride=2).shape == (
+        0,
+        3,
+    )
+
+
+def test_stride_one_is_the_default_and_strides_below_one_are_refused() -> None:
+    keep = np.ones(6, bool)
+    np.testing.assert_array_equal(
+        build_snippets(_times(6), keep, max_gap_s=MAX_GAP_S, stride=1),
+        build_snippets(_times(6), keep, max_gap_s=MAX_GAP_S),
+    )
+    with pytest.raises(ValueError, match="stride"):
+        build_snippets(_times(6), keep, max_gap_s=MAX_GAP_S, stride=0)
