@@ -407,29 +407,47 @@ def validate(cfg: TrainConfig) -> TrainConfig:
 
 
 def load_config(
-    preset: str = "paper", *, path: str | Path | None = None, overrides: Sequence[str] = ()
+    preset: str = "paper",
+    *,
+    path: str | Path | None = None,
+    paths: Sequence[str | Path] = (),
+    overrides: Sequence[str] = (),
 ) -> TrainConfig:
-    """Preset, then a TOML override file, then ``--set`` overrides; strict and validated."""
+    """Preset, then TOML override files in order (``path``, then ``paths``: a later file
+    overrides an earlier one key by key), then ``--set`` overrides; strict and validated."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; valid presets: {sorted(PRESETS)}")
+    files = [Path(p) for p in ([path] if path is not None else []) + list(paths)]
     data: dict[str, Any] = {}
-    if path is not None:
-        path = Path(path)
+    for file in files:
         try:
-            data = tomllib.loads(path.read_text())
+            layer = tomllib.loads(file.read_text())
         except FileNotFoundError:
-            raise ValueError(f"config file {path} does not exist") from None
+            raise ValueError(f"config file {file} does not exist") from None
         except tomllib.TOMLDecodeError as error:
-            raise ValueError(f"config file {path} is not valid TOML: {error}") from None
+            raise ValueError(f"config file {file} is not valid TOML: {error}") from None
+        for keys, value in _leaves(layer):
+            _merge(data, keys, value)
     for text in overrides:
         keys, value = parse_override(text)
         _merge(data, keys, value)
     try:
         cfg = from_dict(TrainConfig, data, base=PRESETS[preset]())
     except ValueError as error:
-        source = f" (from {path})" if path is not None else ""
+        source = f" (from {', '.join(map(str, files))})" if files else ""
         raise ValueError(f"{error}{source}") from None
     return validate(cfg)
+
+
+def _leaves(table: Mapping[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[list[str], Any]]:
+    """(key path, value) of every non-table value of a TOML table."""
+    leaves = []
+    for key, value in table.items():
+        if isinstance(value, Mapping):
+            leaves += _leaves(value, (*prefix, key))
+        else:
+            leaves.append(([*prefix, key], value))
+    return leaves
 
 
 def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:

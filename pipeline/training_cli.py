@@ -56,7 +56,14 @@ def build_parser(stage: str, description: str) -> argparse.ArgumentParser:
         default="auto",
         help="auto: 'paper' with GPUs, 'cpu' without",
     )
-    p.add_argument("--config", default=None, help="TOML file of config overrides")
+    p.add_argument(
+        "--config",
+        action="append",
+        default=[],
+        metavar="FILE.toml",
+        help="TOML file of config overrides over the preset (repeatable: later files override "
+        "earlier ones); the recorded experiments are in infra/experiments/",
+    )
     p.add_argument(
         "--set",
         dest="overrides",

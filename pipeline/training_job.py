@@ -288,7 +288,7 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         raise ValueError(f"unknown stage {stage!r}")
     preset = resolve_preset(args.preset, args.gpus_per_worker)
     try:
-        cfg = load_config(preset, path=args.config, overrides=args.overrides)
+        cfg = load_config(preset, paths=args.config, overrides=args.overrides)
     except ValueError as error:
         raise JobError(str(error)) from None
     if args.workers < 1:

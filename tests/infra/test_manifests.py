@@ -337,7 +337,7 @@ def test_training_command_config_loads_and_splits_over_its_workers(command: Comm
     preset = resolve_preset(args.preset, args.gpus_per_worker)
     assert preset in PRESETS, f"{command}: preset {preset!r} is not in {sorted(PRESETS)}"
     try:
-        cfg = load_config(preset, path=args.config, overrides=args.overrides)
+        cfg = load_config(preset, paths=args.config, overrides=args.overrides)
     except ValueError as error:
         pytest.fail(f"{command}: {error}")
     assert cfg.optim.batch_size % args.workers == 0, (

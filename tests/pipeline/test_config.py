@@ -64,6 +64,21 @@ def test_unknown_key_is_an_error_listing_valid_keys(tmp_path: Path) -> None:
         load_config("cpu", overrides=["lossx.ssim_weight=0.5"])
 
 
+def test_config_files_layer_in_order_then_set_overrides(tmp_path: Path) -> None:
+    base, arm = tmp_path / "main.toml", tmp_path / "arm.toml"
+    base.write_text(
+        "seed = 3\n[optim]\nlr_pose = 5e-4\nbatch_size = 8\n[pose_net]\nfusion = 'learned'\n"
+    )
+    arm.write_text("[optim]\nlr_pose = 2e-4\n[pose_net]\ntwo_stream = false\n")
+    cfg = load_config("cpu", paths=[base, arm], overrides=["optim.batch_size=2"])
+    assert cfg.seed == 3 and cfg.pose_net.fusion == "learned"  # from the first file
+    assert cfg.optim.lr_pose == 2e-4 and not cfg.pose_net.two_stream  # the second overrides
+    assert cfg.optim.batch_size == 2  # --set last
+    assert cfg.optim.lr_depth == 2e-3  # the preset where no layer says otherwise
+    with pytest.raises(ValueError, match=r"does not exist"):
+        load_config("cpu", paths=[base, tmp_path / "missing.toml"])
+
+
 def test_types_and_choices_are_checked() -> None:
     with pytest.raises(ValueError, match="integer"):
         load_config("cpu", overrides=["optim.batch_size=2.5"])
