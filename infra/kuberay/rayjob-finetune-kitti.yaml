@@ -29,7 +29,7 @@ spec:
     --init-from PRETRAIN_RUN_ID
     --storage /data/runs
     --workers 8 --gpus-per-worker 1 --cpus-per-worker 8 --loader-workers 6
-    --preset paper --max-failures 3
+    --preset paper --config infra/experiments/finetune-kitti.toml --max-failures 3
   submissionMode: K8sJobMode # a submitter Job runs `ray job submit` and follows the logs
   shutdownAfterJobFinishes: true # delete the RayCluster when the job ends...
   ttlSecondsAfterFinished: 600 # ...10 minutes later, to read its logs first

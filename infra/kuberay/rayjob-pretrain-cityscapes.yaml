@@ -22,7 +22,7 @@ spec:
     python jobs/pretrain.py --shards /data/shards/cityscapes
     --storage /data/runs
     --workers 8 --gpus-per-worker 1 --cpus-per-worker 8 --loader-workers 6
-    --preset paper --set optim.epochs=50 --max-failures 3
+    --preset paper --config infra/experiments/pretrain-cityscapes.toml --max-failures 3
   submissionMode: K8sJobMode # a submitter Job runs `ray job submit` and follows the logs
   shutdownAfterJobFinishes: true # delete the RayCluster when the job ends...
   ttlSecondsAfterFinished: 600 # ...10 minutes later, to read its logs first

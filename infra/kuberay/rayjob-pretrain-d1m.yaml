@@ -30,7 +30,7 @@ spec:
     python jobs/pretrain.py --shards /data/shards/d1m
     --storage /data/runs
     --workers 8 --gpus-per-worker 1 --cpus-per-worker 8 --loader-workers 6
-    --preset paper --set optim.epochs=5 --max-failures 3
+    --preset paper --config infra/experiments/pretrain-d1m.toml --max-failures 3
   submissionMode: K8sJobMode # a submitter Job runs `ray job submit` and follows the logs
   shutdownAfterJobFinishes: true # delete the RayCluster when the job ends...
   ttlSecondsAfterFinished: 600 # ...10 minutes later, to read its logs first

@@ -126,3 +126,17 @@ def test_dict_round_trip_and_flat_keys() -> None:
     assert flat["pose_net.two_stream"] is False
     assert len(flat) == len(set(flat))
     assert isinstance(config_from_dict(to_dict(TrainConfig())), TrainConfig)
+
+
+EXPERIMENTS = Path(__file__).resolve().parents[2] / "infra" / "experiments"
+
+
+@pytest.mark.parametrize("path", sorted(EXPERIMENTS.glob("*.toml")), ids=lambda p: p.name)
+def test_every_recorded_experiment_loads_strictly(path: Path) -> None:
+    """Each checked-in experiment configuration is valid for the preset it is run with
+    (learning-benchmark arms on top of its main arm)."""
+    if path.name.startswith(("arm-", "sweep-")):
+        cfg = load_config("cpu", paths=[EXPERIMENTS / "learning-main.toml", path])
+    else:
+        cfg = load_config("cpu" if path.name.startswith("learning") else "paper", paths=[path])
+    assert cfg.optim.epochs >= 1
