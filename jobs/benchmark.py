@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         "--sweep-steps", type=int, default=0, help="steps per augmentation-sweep arm (0: no sweep)"
     )
     learning.add_argument(
-        "--train-worlds", type=int, default=None, help="synthetic training worlds (default 12)"
+        "--train-worlds", type=int, default=None, help="synthetic training worlds (default 48)"
     )
     learning.add_argument(
         "--seeds",
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     code_at_start = code_line()
 
     if args.name == "learning":
-        from jobs.bench_learning import benchmark_learning
+        from pipeline.benchmarks.learning import benchmark_learning
 
         title = "Learning: the model against baselines, and the ablation (learning)"
         body = benchmark_learning(
@@ -129,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
             main_runs=main_run_map(args.main_run),
             reuse=dict(item.split("=", 1) for item in args.reuse),
             seeds=args.seeds,
+            command=command,
+            code=code_at_start,
+            write=not args.no_write,
         )
     else:
         title, body = run_benchmark(args)

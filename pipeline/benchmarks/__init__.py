@@ -2,7 +2,9 @@
 
 ``run_benchmark`` runs one by its subcommand name and returns the title and body of its
 BENCHMARKS.md section; each benchmark's module (and what it imports) loads only when it runs.
-The learning benchmark is still ``jobs/bench_learning.py``, run by ``jobs/benchmark.py``.
+The learning benchmark (``learning``, with ``learning_worlds``, ``learning_runs``,
+``learning_scores`` and ``learning_report``) takes more arguments and is called by
+``jobs/benchmark.py`` itself.
 """
 
 from __future__ import annotations

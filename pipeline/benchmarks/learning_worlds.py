@@ -1,0 +1,94 @@
+"""The learning benchmark's worlds: training, validation and test sets, generated, never shared.
+
+Every world is a synthetic street world (``ingest.synthetic``) whose camera follows a piece of
+a real KITTI trajectory; a world is drawn from its set's seed and its index, so the same
+arguments give the same worlds byte for byte.
+
+- **Training**: 120-frame pieces of the KITTI 00/02/05/08 paths (the ingest's ``val`` split is
+  its last world, for the training job's own validation).
+- **Validation**: three worlds along the 03, 04 and 07 paths, which no other set uses. They
+  are for choosing settings (``jobs/bench_probe.py`` scores on them) and nothing else.
+- **Test**: eight worlds along four paths, each at two world seeds: the first 1200 frames of
+  09 and of 10, the first 1100 of 06, and frames 3000-4100 of 02 (a stretch of road the
+  training pieces, frames 0-1440, never reach). Used only for the final tables; no setting is
+  chosen by looking at them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ingest.synthetic import SynthConfig, write_dataset
+
+SIZE = 128  # rendered and trained at SIZE x SIZE, the `cpu` preset's network input
+TRAIN_PATHS = ("00", "02", "05", "08")
+TRAIN_SEED, TRAIN_FRAMES, TRAIN_WORLDS = 11, 120, 48
+VAL_PATHS, VAL_SEED, VAL_FRAMES = ("03", "04", "07"), 31, 250
+TEST_SEEDS = (12, 13)
+
+
+@dataclass(frozen=True)
+class WorldGroup:
+    """Worlds along KITTI paths ``paths`` (one each), from ``start`` for ``frames`` frames."""
+
+    paths: tuple[str, ...]
+    start: int
+    frames: int
+
+
+TEST_GROUPS = (
+    WorldGroup(("09", "10"), 0, 1200),
+    WorldGroup(("06",), 0, 1100),
+    WorldGroup(("02",), 3000, 1100),
+)
+
+
+@dataclass(frozen=True)
+class WorldSet:
+    """A set's worlds on disk: ``root`` in the ``kitti`` layout, sequences named ``names``."""
+
+    root: Path
+    names: tuple[str, ...]
+
+
+def _config(paths: tuple[str, ...], seed: int, count: int, frames: int, start: int = 0,
+            size: int = SIZE) -> SynthConfig:  # fmt: skip
+    return SynthConfig(num_sequences=count, num_frames=frames, width=size, height=size,
+                       seed=seed, path="kitti", kitti_sequences=paths,
+                       kitti_start=start)  # fmt: skip
+
+
+def write_train(root: Path, worlds: int = TRAIN_WORLDS, frames: int = TRAIN_FRAMES) -> WorldSet:
+    write_dataset(_config(TRAIN_PATHS, TRAIN_SEED, worlds, frames), "kitti", root, workers=2)
+    return WorldSet(root, tuple(f"{i:02d}" for i in range(worlds)))
+
+
+def write_val(root: Path, frames: int = VAL_FRAMES) -> WorldSet:
+    write_dataset(_config(VAL_PATHS, VAL_SEED, len(VAL_PATHS), frames), "kitti", root, workers=2)
+    return WorldSet(root, tuple(f"{i:02d}" for i in range(len(VAL_PATHS))))
+
+
+def test_world_name(path: str, seed: int) -> str:
+    """``"09-s12"``: the KITTI path a test world follows and its world seed."""
+    return f"{path}-s{seed}"
+
+
+def write_test(root: Path, frames: int | None = None) -> WorldSet:
+    """The eight test worlds in one ``kitti``-layout root, named by ``test_world_name``
+    (``frames`` shortens every world, for ``--quick``)."""
+    names = []
+    for seed in TEST_SEEDS:
+        for group in TEST_GROUPS:
+            part = root / f"part-s{seed}-{group.start}-{'-'.join(group.paths)}"
+            config = _config(group.paths, seed, len(group.paths), frames or group.frames,
+                             group.start)  # fmt: skip
+            write_dataset(config, "kitti", part, workers=2)
+            for index, path in enumerate(group.paths):
+                name = test_world_name(path, seed)
+                (root / "sequences").mkdir(parents=True, exist_ok=True)
+                (root / "poses").mkdir(exist_ok=True)
+                (part / "sequences" / f"{index:02d}").rename(root / "sequences" / name)
+                (part / "poses" / f"{index:02d}.txt").rename(root / "poses" / f"{name}.txt")
+                names.append(name)
+    return WorldSet(root, tuple(names))
