@@ -6,6 +6,8 @@
     python jobs/benchmark.py dedup [--quick]
     python jobs/benchmark.py ingest [--quick]
     python jobs/benchmark.py loader [--quick]
+    python jobs/benchmark.py learning [--steps N] [--seeds 1,2] [--arm-steps N] ...
+    python jobs/benchmark.py probe --name NAME --steps N [--set KEY=VALUE] ...   (no section)
 
 Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
 markers), so re-running one benchmark never loses another's numbers. Numbers that are
@@ -41,6 +43,11 @@ from pipeline.benchmarks.common import (
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["probe"]:  # a research probe: no BENCHMARKS.md section (its own --help)
+        from pipeline.benchmarks.probe import main as probe
+
+        return probe(argv[1:])
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

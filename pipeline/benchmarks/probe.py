@@ -1,0 +1,289 @@
+"""A cheap learning probe: the project's model and training step, one process, in-memory worlds.
+
+    python jobs/benchmark.py probe --name NAME --steps 1500 [--set KEY=VALUE ...]
+        [--config FILE.toml] [--stride 1|mix] [--snippet 3|5] [--seed 1] [--train-worlds 48]
+        [--eval-every 500] [--threads N] [--loss-scan]
+
+For questions that a full learning-benchmark run (Ray, shards, 30+ minutes) answers too slowly:
+does a setting make the pose net compare its two frames, and how soon? It trains the ``cpu``
+preset with ``--set`` overrides by ``pipeline.train_loop.train_step`` (with the preset's
+schedule, warm-up and weight average) on the learning benchmark's training worlds (rendered
+once, JPEG round-tripped as ingest stores them, cached under ``data/probe/``), and scores the
+weight average every ``--eval-every`` steps on held-out **validation** worlds along KITTI paths
+that neither the training nor the benchmark's test worlds use, with the evaluation code of
+``jobs/evaluate.py --run``: static share, stride-2 ratio, yaw gain and correlation, snippet
+ATE and drift against the constant straight-ahead step, depth abs rel. Test worlds are never
+touched here. The validation worlds are those of the learning benchmark
+(``learning_worlds``: paths 03, 04, 07), rendered in memory the same way.
+
+``--stride mix`` draws, per sample, a context stride k of 1 or 2 frames ((t-k, t, t+k)), so
+that the first image of a pose pair no longer fixes the step (what the shards give is k = 1).
+
+The result (config, every evaluation, wall time) is written to ``data/probe/NAME.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ingest.synthetic import SynthConfig, make_sequence, render_sequence
+from pipeline import cli
+from pipeline.averaging import WeightAverage
+from pipeline.benchmarks.learning_worlds import (
+    SIZE,
+    TRAIN_FRAMES,
+    TRAIN_PATHS,
+    TRAIN_SEED,
+    VAL_FRAMES,
+    VAL_PATHS,
+    VAL_SEED,
+)
+from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
+from pipeline.config import load_config, to_flat_dict
+from pipeline.evaluation import EvalFrame, evaluate_sequence, score_trajectory
+from pipeline.metrics import STRAIGHT_AHEAD_STEP
+from pipeline.runtime import tune_cpu_runtime
+from pipeline.train_loop import train_step
+
+REPO = Path(__file__).resolve().parents[2]
+OUT = REPO / "data" / "probe"
+JPEG_QUALITY = 95
+STRIDES = {"1": (1,), "mix": (1, 2)}
+# Context offsets of a sample: the shards' (t-1, t, t+1), or SfMLearner's 5-frame snippet.
+SNIPPETS = {3: (-1, 1), 5: (-2, -1, 1, 2)}
+
+
+@dataclass(frozen=True)
+class World:
+    frames: np.ndarray  # (F, H, W, 3) uint8, JPEG round-tripped
+    jpegs: list[bytes]
+    depth: np.ndarray  # (F, H, W) float32 metres, 0 = none
+    poses: np.ndarray  # (F, 4, 4) T_world_cam
+    K: np.ndarray  # (3, 3)
+
+
+def render_worlds(paths: tuple[str, ...], seed: int, count: int, frames: int) -> list[World]:
+    """``count`` worlds along KITTI ``paths`` (cycled), cached as one npz per set."""
+    cache = OUT / f"worlds-{'-'.join(paths)}-s{seed}-n{count}-f{frames}-{SIZE}.npz"
+    config = SynthConfig(num_sequences=count, num_frames=frames, width=SIZE, height=SIZE,
+                         seed=seed, path="kitti", kitti_sequences=paths)  # fmt: skip
+    if cache.is_file():
+        data = np.load(cache)
+        return [_world(data[f"jpeg{i}"], data[f"depth{i}"], data[f"poses{i}"], data["K"])
+                for i in range(count)]  # fmt: skip
+    arrays: dict[str, np.ndarray] = {}
+    for i in range(count):
+        sequence = make_sequence(config, i)
+        rendered = list(render_sequence(sequence))
+        encoded = [_encode(frame.rgb) for frame in rendered]
+        lengths = np.array([len(b) for b in encoded])
+        arrays[f"jpeg{i}"] = np.concatenate([np.cumsum(lengths), np.frombuffer(b"".join(encoded),
+                                             np.uint8).astype(np.int64)])  # fmt: skip
+        arrays[f"depth{i}"] = np.stack([frame.depth for frame in rendered]).astype(np.float32)
+        arrays[f"poses{i}"] = sequence.path.poses
+        arrays["K"] = sequence.camera.K
+        print(f"  rendered world {i + 1}/{count}", file=sys.stderr, flush=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    np.savez(cache, **arrays)
+    return render_worlds(paths, seed, count, frames)
+
+
+def _encode(rgb: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])  # fmt: skip
+    assert ok
+    return data.tobytes()
+
+
+def _world(packed: np.ndarray, depth: np.ndarray, poses: np.ndarray, K: np.ndarray) -> World:
+    count = len(poses)
+    ends, payload = packed[:count], packed[count:].astype(np.uint8).tobytes()
+    starts = np.concatenate([[0], ends[:-1]])
+    jpegs = [payload[a:b] for a, b in zip(starts, ends, strict=True)]
+    frames = np.stack([cv2.cvtColor(cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR),
+                                    cv2.COLOR_BGR2RGB) for j in jpegs])  # fmt: skip
+    return World(frames, jpegs, depth, poses, K.astype(np.float32))
+
+
+def draw_batch(worlds: list[World], batch: int, strides: tuple[int, ...],
+               rng: np.random.Generator, offsets: tuple[int, ...] = (-1, 1),
+               ) -> dict[str, torch.Tensor]:  # fmt: skip
+    """Samples of a target and its contexts at ``offsets`` times a stride k (drawn per
+    sample from ``strides``), in a world drawn per sample."""
+    tgt, ctx, Ks = [], [], []
+    reach = max(abs(o) for o in offsets)
+    for _ in range(batch):
+        world = worlds[rng.integers(len(worlds))]
+        k = int(rng.choice(strides))
+        t = int(rng.integers(k * reach, len(world.frames) - k * reach))
+        tgt.append(world.frames[t])
+        ctx.append(np.stack([world.frames[t + k * o] for o in offsets]))
+        Ks.append(world.K)
+
+    def images(x: list[np.ndarray]) -> torch.Tensor:
+        return torch.from_numpy(np.stack(x)).movedim(-1, -3).float() / 255.0
+
+    return {"rgb_tgt": images(tgt), "rgb_ctx": images(ctx), "K": torch.from_numpy(np.stack(Ks))}
+
+
+def evaluate(model, cfg, worlds: list[World]) -> dict[str, float]:
+    """Pooled validation metrics and the straight-ahead ratios (frame-weighted means)."""
+    model.eval()
+    per_world = []
+    for i, world in enumerate(worlds):
+        frames = [EvalFrame(j, p, k / 10.0, d) for k, (j, p, d) in
+                  enumerate(zip(world.jpegs, world.poses, world.depth, strict=True))]  # fmt: skip
+        with torch.no_grad():
+            result = evaluate_sequence(
+                model,
+                cfg,
+                f"val{i}",
+                frames,
+                batch_size=16,
+                depth_crop="none",
+                static_pairs=True,
+                stride_pairs=True,
+            )
+        metrics = result.metrics()
+        motions = np.repeat(STRAIGHT_AHEAD_STEP[None], len(world.poses) - 1, axis=0)
+        straight = score_trajectory(f"val{i}", world.poses, motions).metrics()
+        for key in ("ate5_mean", "ate3_mean", "t_rel_snippet", "r_rel_snippet"):
+            metrics[f"{key}_vs_straight"] = metrics[key] / straight[key]
+        per_world.append(metrics)
+    pooled = {}
+    weights = np.array([m["frames"] for m in per_world])
+    for key in per_world[0]:
+        values = np.array([m.get(key, math.nan) for m in per_world])
+        ok = ~np.isnan(values)
+        pooled[key] = float(np.average(values[ok], weights=weights[ok])) if ok.any() else math.nan
+    pooled["worlds"] = per_world
+    return pooled
+
+
+SCAN_SCALES = (0.5, 0.7, 0.85, 1.0, 1.2, 1.4, 2.0)
+SCAN_EVERY = 5  # validation targets: every 5th frame
+
+
+def loss_scan(model, worlds: list[World]) -> dict[str, list[float]]:
+    """The photometric loss of the model's own depth with the true motions, their
+    translation scaled by each of ``SCAN_SCALES`` around the truth (in the model's depth
+    units: the true step times median(predicted) / median(true depth)), under the objective
+    as trained and with the auto-mask or the per-pixel minimum turned off. How sharply the
+    loss rises away from 1 is how strongly self-supervision asks for the right step."""
+    from models.geometry import invert_transform
+
+    model.eval()
+    variants = {"as trained": (True, True), "no auto-mask": (False, True),
+                "no minimum": (True, False), "neither": (False, False)}  # fmt: skip
+    totals = {name: np.zeros(len(SCAN_SCALES)) for name in variants}
+    count = 0
+    for world in worlds:
+        frames = torch.from_numpy(world.frames).movedim(-1, -3).float() / 255.0
+        poses = torch.from_numpy(world.poses).float()
+        for t in range(1, len(frames) - 1, SCAN_EVERY):
+            tgt, ctx = frames[t : t + 1], torch.stack([frames[t - 1], frames[t + 1]])[None]
+            K = torch.from_numpy(world.K)[None]
+            with torch.no_grad():
+                disps = model.depth_net(tgt)
+                depth = 1.0 / model.inv_depth(disps[0])
+                valid = torch.from_numpy(world.depth[t]) > 0
+                ratio = (
+                    depth[0, 0][valid].median() / torch.from_numpy(world.depth[t])[valid].median()
+                )
+                truth = torch.stack([invert_transform(poses[c]) @ poses[t] for c in (t - 1, t + 1)])
+                for j, scale in enumerate(SCAN_SCALES):
+                    T = truth.clone()
+                    T[:, :3, 3] *= float(ratio) * scale
+                    for name, (automask, minimum) in variants.items():
+                        model.automask, model.min_over_sources = automask, minimum
+                        loss, _, _ = model.objective(tgt, ctx, K, disps, T[None])
+                        totals[name][j] += float(loss.photometric)
+            count += 1
+    model.automask, model.min_over_sources = True, True
+    return {name: (values / count).tolist() for name, values in totals.items()}
+
+
+SHOWN = (("static_t_share", "static"), ("stride2_step_ratio", "stride2"), ("yaw_gain", "yaw gain"),
+         ("yaw_corr", "yaw corr"), ("ate5_mean_vs_straight", "ATE5/str"),
+         ("t_rel_snippet_vs_straight", "t_rel/str"), ("depth_abs_rel", "abs rel"))  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="benchmark probe", description=__doc__, formatter_class=cli.HelpFormatter
+    )
+    p.add_argument("--name", required=True)
+    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--eval-every", type=int, default=500)
+    p.add_argument("--stride", choices=sorted(STRIDES), default="1")
+    p.add_argument("--snippet", type=int, choices=sorted(SNIPPETS), default=3)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--train-worlds", type=int, default=48)
+    p.add_argument("--set", dest="overrides", action="append", default=[])
+    p.add_argument(
+        "--config",
+        dest="configs",
+        action="append",
+        default=[],
+        help="TOML files over the cpu preset (infra/experiments)",
+    )
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--loss-scan", action="store_true", help="at the end: loss vs step scale")
+    args = p.parse_args(argv)
+    tune_cpu_runtime()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    offsets = SNIPPETS[args.snippet]
+    context = f"data.context_offsets={list(offsets)}"
+    cfg = load_config(
+        "cpu", paths=args.configs, overrides=[f"seed={args.seed}", context, *args.overrides]
+    )
+    train = render_worlds(TRAIN_PATHS, TRAIN_SEED, args.train_worlds, TRAIN_FRAMES)
+    val = render_worlds(VAL_PATHS, VAL_SEED, len(VAL_PATHS), VAL_FRAMES)
+    torch.manual_seed(cfg.seed)
+    model = build_sfm_model(cfg)
+    optimizer = build_optimizer(cfg, model)
+    samples = sum(len(w.frames) - 2 for w in train)
+    scheduler = build_scheduler(cfg, optimizer, max(samples // cfg.optim.batch_size, 1))
+    average = WeightAverage(model, cfg.optim.weight_average_decay)
+    generator = torch.Generator().manual_seed(cfg.seed * 7919)
+    rng = np.random.default_rng(cfg.seed)
+    strides = STRIDES[args.stride]
+    record = {"name": args.name, "argv": argv or sys.argv[1:], "config": to_flat_dict(cfg),
+              "evaluations": []}  # fmt: skip
+    started, losses = time.monotonic(), []
+    for step in range(1, args.steps + 1):
+        batch = draw_batch(train, cfg.optim.batch_size, strides, rng, offsets)
+        terms = train_step(model, optimizer, batch, generator=generator,
+                           grad_clip_norm=cfg.optim.grad_clip_norm)  # fmt: skip
+        scheduler.step()
+        average.update(model)
+        losses.append(terms["loss"])
+        if step % args.eval_every == 0 or step == args.steps:
+            metrics = evaluate(average.model, cfg, val)
+            metrics |= {"step": step, "minutes": (time.monotonic() - started) / 60,
+                        "train_loss": float(np.mean(losses[-100:]))}  # fmt: skip
+            record["evaluations"].append(metrics)
+            shown = "  ".join(f"{label} {metrics.get(key, math.nan):.2f}" for key, label in SHOWN)
+            print(f"{args.name} step {step} ({metrics['minutes']:.1f} min): {shown}", flush=True)
+            OUT.mkdir(parents=True, exist_ok=True)
+            (OUT / f"{args.name}.json").write_text(json.dumps(record, indent=1, default=float))
+    if args.loss_scan:
+        record["loss_scan"] = {"scales": SCAN_SCALES, **loss_scan(average.model, val)}
+        for name, values in record["loss_scan"].items():
+            if name != "scales":
+                rel = ", ".join(f"{s}: {v / values[SCAN_SCALES.index(1.0)]:.3f}"
+                                for s, v in zip(SCAN_SCALES, values, strict=True))  # fmt: skip
+                print(f"{args.name} loss scan, {name} (relative to the truth): {rel}", flush=True)
+        (OUT / f"{args.name}.json").write_text(json.dumps(record, indent=1, default=float))
+    return 0
