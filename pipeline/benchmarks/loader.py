@@ -3,7 +3,7 @@
 Synthetic fleet sessions (320x320 JPEGs) are ingested into shards, then measured on the same
 shards: the shard loader alone (decode, resize to 128x128, K scaling, batching) with 1 and 2
 worker processes, and single-process training steps of the ``cpu`` preset fed by that loader.
-Target (issue 5): the loader delivers at least 3x the samples/s that training consumes.
+Target: the loader delivers at least 3x the samples/s that training consumes.
 """
 
 from __future__ import annotations

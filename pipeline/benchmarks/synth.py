@@ -20,7 +20,7 @@ from ingest.synthetic import (
 )
 
 SIZES = ((320, 320), (1242, 375))
-TARGET_FPS_320 = 10.0  # issue 3: at least 10 frames/s per core at 320x320
+TARGET_FPS_320 = 10.0  # target: at least 10 frames/s per core at 320x320
 
 
 def _render_fps(config: SynthConfig) -> tuple[float, float]:

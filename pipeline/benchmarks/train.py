@@ -15,7 +15,7 @@ This machine's speed drifts by up to 2x within a minute (another tenant of the h
 this process), so runs measured one after the other compare noise; interleaving makes the
 drift slow every compared mode alike. Step times include waiting for data. The Ray numbers
 come from what rank 0 logs to mlflow (``step_time_s`` per log window, a real sqlite store in
-a temp folder), the first windows dropped as warm-up. Targets (issue 5): 2 workers >= 1.6x
+a temp folder), the first windows dropped as warm-up. Targets: 2 workers >= 1.6x
 the samples/s of 1; the share of the 2-worker step lost to DDP/Ray overhead against the plain
 loop < 10 %; the loader alone >= 3x the samples/s training consumes.
 """

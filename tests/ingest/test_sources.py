@@ -396,7 +396,7 @@ def test_png_sources_bad_images_are_rejected_by_name(
 
 
 def remove_intrinsics(source: str, root: Path) -> str:
-    """Delete the intrinsics of the first session; returns the file the detail must name."""
+    """Delete the intrinsics of session 0; returns the file the detail must name."""
     if source == "kitti-odometry":
         path = root / "sequences" / "00" / "calib.txt"
     elif source == "kitti-raw":
