@@ -5,7 +5,7 @@
                                       [--main-run SEED=ID ...] [--reuse ARM=ID ...]
 
 Data (generated, nothing downloaded; ``learning_worlds``): 48 training worlds on KITTI paths,
-3 validation worlds for choosing settings (``jobs/bench_probe.py`` scores on them), and 8
+3 validation worlds for choosing settings (``python jobs/benchmark.py probe`` scores on them), and 8
 held-out test worlds over four paths and two world seeds, used only for the final tables.
 The training shards carry snippets at strides 1 and 2 (``ingest --snippet-strides 1,2``).
 

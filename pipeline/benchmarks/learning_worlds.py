@@ -7,7 +7,7 @@ arguments give the same worlds byte for byte.
 - **Training**: 120-frame pieces of the KITTI 00/02/05/08 paths (the ingest's ``val`` split is
   its last world, for the training job's own validation).
 - **Validation**: three worlds along the 03, 04 and 07 paths, which no other set uses. They
-  are for choosing settings (``jobs/bench_probe.py`` scores on them) and nothing else.
+  are for choosing settings (``python jobs/benchmark.py probe`` scores on them) and nothing else.
 - **Test**: eight worlds along four paths, each at two world seeds: the first 1200 frames of
   09 and of 10, the first 1100 of 06, and frames 3000-4100 of 02 (a stretch of road the
   training pieces, frames 0-1440, never reach). Used only for the final tables; no setting is
