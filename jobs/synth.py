@@ -28,12 +28,10 @@ from ingest.synthetic import (
     KITTI_POSES_ENV,
     LAYOUTS,
     PATH_SOURCES,
-    ProgressLine,
     SynthConfig,
     default_kitti_poses_dir,
-    parse_size,
-    write_dataset,
 )
+from ingest.synthetic.job import generate
 from pipeline import cli
 
 DEFAULTS = SynthConfig()
@@ -133,44 +131,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def config_from_args(args: argparse.Namespace) -> SynthConfig:
-    """Translate parsed arguments into a ``SynthConfig`` (raises ``ValueError`` on bad input)."""
-    width, height = parse_size(args.size)
-    return SynthConfig(
-        num_sequences=args.sequences,
-        num_frames=args.frames,
-        width=width,
-        height=height,
-        seed=args.seed,
-        path=args.path,
-        kitti_sequences=tuple(s.strip() for s in args.kitti_sequences.split(",") if s.strip()),
-        kitti_start=args.kitti_start,
-        kitti_poses_dir=args.kitti_poses,
-        stop_every_s=args.stop_every,
-        stop_duration_s=args.stop_seconds,
-        num_movers=0 if args.static else args.moving_objects,
-        noise_std=args.noise,
-        supersample=args.supersample,
-        split=args.split,
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments, generate the dataset, report where it went."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        config = config_from_args(args)
-        progress = None if args.quiet else ProgressLine(f"synth {args.layout}", sys.stderr)
-        infos = write_dataset(
-            config, args.layout, args.out, workers=args.workers, progress=progress
-        )
-    except (ValueError, FileNotFoundError) as error:
-        parser.error(str(error))
-    if not args.quiet:
-        for info in infos:
-            sys.stderr.write(f"  {info.folder}: {info.num_frames} frames ({info.source})\n")
-    return 0
+    return generate(parser.parse_args(argv), parser.error)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ centreline), ``ground`` (the road height field), ``world`` / ``scenery`` / ``mov
 ``build`` (the scene from a seed), ``textures``, ``camera`` (intrinsics and rays), ``terrain``
 and ``raycast`` (visibility), ``shading`` and ``render`` (frames), ``sequence`` (config and
 seeds), ``layouts`` (the five on-disk writers), ``dataset`` (parallel generation),
-``progress``.
+``progress``, ``job`` (the run behind ``jobs/synth.py``).
 """
 
 from ingest.images import parse_size
