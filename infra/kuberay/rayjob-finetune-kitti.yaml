@@ -22,8 +22,8 @@ metadata:
     twostream/stage: finetune
     twostream/dataset: kitti
 spec:
-  # Only flags that the job's parser accepts (tests/infra/test_manifests.py parses this line
-  # with it). The code is in the image: no runtimeEnv working_dir to upload.
+  # Only flags that the job's parser accepts (tests/infra/test_manifest_commands.py parses this
+  # line with it). The code is in the image: no runtimeEnv working_dir to upload.
   entrypoint: >-
     python jobs/finetune.py --shards /data/shards/kitti
     --init-from PRETRAIN_RUN_ID

@@ -25,8 +25,8 @@ metadata:
     twostream/stage: ingest
     twostream/dataset: d1m
 spec:
-  # Only flags that the job's parser accepts (tests/infra/test_manifests.py parses this line
-  # with it). The code is in the image: no runtimeEnv working_dir to upload.
+  # Only flags that the job's parser accepts (tests/infra/test_manifest_commands.py parses this
+  # line with it). The code is in the image: no runtimeEnv working_dir to upload.
   entrypoint: >-
     python jobs/ingest.py --source sessions
     --input /data/raw/d1m --out /data/shards/d1m

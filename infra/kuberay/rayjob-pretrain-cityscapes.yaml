@@ -16,8 +16,8 @@ metadata:
     twostream/stage: pretrain
     twostream/dataset: cityscapes
 spec:
-  # Only flags that the job's parser accepts (tests/infra/test_manifests.py parses this line
-  # with it). The code is in the image: no runtimeEnv working_dir to upload.
+  # Only flags that the job's parser accepts (tests/infra/test_manifest_commands.py parses this
+  # line with it). The code is in the image: no runtimeEnv working_dir to upload.
   entrypoint: >-
     python jobs/pretrain.py --shards /data/shards/cityscapes
     --storage /data/runs
