@@ -13,16 +13,12 @@ Data flow (docs/method.md a.1):
    to warp the clean context images into the target view with the full-resolution K.
 4. ``models.losses.multiscale_loss``.
 
-``detach_depth_for_pose`` (docs/method.md f.2, open in the paper): True (default) feeds the depth
-tower a detached depth, so the depth net learns only from what the warp says about geometry
-and cannot be shaped into a side channel for the pose net; it also lets the context-frame
-depth passes run without an autograd graph, a third of the depth net's activation memory.
-False trains both through the depth tower too. The choice is to be settled by the ablation.
+Its options are grouped in ``models.options``; the defaults are the paper's model
+(``PoseInputs.detach_depth``, open in the paper, is argued there).
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
@@ -30,8 +26,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from models.augment import (
-    ColorJitterSpec,
-    NoisePatchSpec,
     apply_noise_patches_to_pair,
     color_jitter,
     mirror_samples,
@@ -41,7 +35,7 @@ from models.augment import (
     reverse_samples,
     rotation_pairs,
 )
-from models.depth_net import DispMapping, DispNet, disp_to_inv_depth, normalize_image
+from models.depth_net import DispNet, disp_to_inv_depth, normalize_image
 from models.geometry import (
     invert_transform,
     mirror_pose_vec,
@@ -50,7 +44,8 @@ from models.geometry import (
     warp_image,
 )
 from models.losses import LossTerms, multiscale_loss, rotation_pair_error, static_pair_share
-from models.pose_net import DepthInput, PoseNet, depth_stream_input
+from models.options import Augmentation, DepthMapping, ObjectiveSpec, PoseInputs, Pressures
+from models.pose_net import PoseNet, depth_stream_input
 
 
 class SfMOutput(NamedTuple):
@@ -70,31 +65,12 @@ class SfMModel(nn.Module):
         depth_net: DispNet.
         pose_net: PoseNet (two-stream or RGB-only).
         context_offsets: frame offset of each context relative to the target, e.g. (-1, 1).
-        disp_mapping, min_depth, max_depth: sigmoid -> depth mapping (``disp_to_depth``).
-        depth_input: depth tower input representation (``depth_stream_input``).
-        depth_cap: cap for the ``capped_depth`` representation.
-        detach_depth_for_pose: see module docstring.
-        ssim_weight, smoothness_weight: alpha and lambda of the objective.
-        automask: auto-masking with identity errors.
-        min_over_sources: per-pixel minimum over contexts (False averages them).
-        padding_mode: ``grid_sample`` padding of the warp.
-        noise_patches: sparsity augmentation of the pose inputs in training, or None.
-        color_jitter: jitter of the network inputs in training, or None.
-        mirror_probability: per-sample probability of mirroring the whole sample left-right
-            in training (``models.augment.mirror_samples``); 0 draws nothing.
-        reversal_probability: per-sample probability of playing a sample backwards in
-            training (``models.augment.reverse_samples``; needs symmetric context offsets);
-            0 draws nothing.
-        retarget_probability: per-sample probability of making a sample's earliest frame
-            its target in training (``models.augment.retarget_to_first_frame``: contexts one
-            and two frames ahead, the loss averaged over them); 0 draws nothing.
-        static_pair_weight: weight of the static-pair term in training
-            (``models.losses.static_pair_share``: the motion the pose net predicts for each
-            target paired with itself, whose truth is the identity); 0 computes nothing.
-        rotation_pair_weight: weight of the rotation-pair term in training
-            (``models.augment.rotation_pairs``: each target paired with its view from the
-            camera turned by a random yaw up to ``rotation_pair_max_deg``, the predicted turn
-            against the drawn one, ``models.losses.rotation_pair_error``); 0 computes nothing.
+        depth: sigmoid -> depth mapping.
+        pose_inputs: the depth tower's input representation and whether it is detached.
+        objective: the photometric objective's weights and switches.
+        augmentation: training-time augmentation (None fields: off).
+        pressures: experimental frame-pair pressures (all off by default).
+        (Each group None: its defaults.)
     """
 
     def __init__(
@@ -103,25 +79,11 @@ class SfMModel(nn.Module):
         pose_net: PoseNet,
         *,
         context_offsets: tuple[int, ...] = (-1, 1),
-        disp_mapping: DispMapping,
-        min_depth: float,
-        max_depth: float,
-        depth_input: DepthInput,
-        depth_cap: float,
-        detach_depth_for_pose: bool,
-        ssim_weight: float,
-        smoothness_weight: float,
-        automask: bool = True,
-        min_over_sources: bool = True,
-        padding_mode: str = "border",
-        noise_patches: NoisePatchSpec | None = None,
-        color_jitter: ColorJitterSpec | None = None,
-        mirror_probability: float = 0.0,
-        reversal_probability: float = 0.0,
-        retarget_probability: float = 0.0,
-        static_pair_weight: float = 0.0,
-        rotation_pair_weight: float = 0.0,
-        rotation_pair_max_deg: float = 3.0,
+        depth: DepthMapping | None = None,
+        pose_inputs: PoseInputs | None = None,
+        objective: ObjectiveSpec | None = None,
+        augmentation: Augmentation | None = None,
+        pressures: Pressures | None = None,
     ) -> None:
         super().__init__()
         if any(offset == 0 for offset in context_offsets):
@@ -129,47 +91,39 @@ class SfMModel(nn.Module):
         self.depth_net = depth_net
         self.pose_net = pose_net
         self.context_offsets = tuple(context_offsets)
-        self.disp_mapping: DispMapping = disp_mapping
-        self.min_depth = min_depth
-        self.max_depth = max_depth
-        self.depth_input: DepthInput = depth_input
-        self.depth_cap = depth_cap
-        self.detach_depth_for_pose = detach_depth_for_pose
-        self.ssim_weight = ssim_weight
-        self.smoothness_weight = smoothness_weight
-        self.automask = automask
-        self.min_over_sources = min_over_sources
-        self.padding_mode = padding_mode
-        self.noise_patches = noise_patches
-        self.color_jitter = color_jitter
-        if not 0.0 <= mirror_probability <= 1.0:
-            raise ValueError(f"mirror_probability must be in [0, 1], got {mirror_probability}")
-        self.mirror_probability = mirror_probability
-        if not 0.0 <= reversal_probability <= 1.0:
-            raise ValueError(f"reversal_probability must be in [0, 1], got {reversal_probability}")
-        if reversal_probability > 0:
+        # None: the paper's defaults of each group (models.options).
+        self.depth = depth or DepthMapping()
+        self.pose_inputs = pose_inputs or PoseInputs()
+        self.objective_spec = objective or ObjectiveSpec()
+        self.augmentation = augmentation = augmentation or Augmentation()
+        self.pressures = pressures = pressures or Pressures()
+        probabilities = {
+            "mirror_probability": augmentation.mirror_probability,
+            "reversal_probability": pressures.reversal_probability,
+            "retarget_probability": pressures.retarget_probability,
+        }
+        for name, value in probabilities.items():
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value}")
+        if pressures.reversal_probability > 0:
             reversal_permutation(self.context_offsets)  # raises for one-sided offsets
-        self.reversal_probability = reversal_probability
-        if not 0.0 <= retarget_probability <= 1.0:
-            raise ValueError(f"retarget_probability must be in [0, 1], got {retarget_probability}")
-        if retarget_probability > 0:
+        if pressures.retarget_probability > 0:
             retargeted_offsets(self.context_offsets)  # raises for contexts all ahead
-        self.retarget_probability = retarget_probability
-        if static_pair_weight < 0:
-            raise ValueError(f"static_pair_weight must be >= 0, got {static_pair_weight}")
-        self.static_pair_weight = static_pair_weight
-        if rotation_pair_weight < 0 or not rotation_pair_max_deg > 0:
+        if pressures.static_pair_weight < 0:
+            raise ValueError(f"static_pair_weight must be >= 0, got {pressures.static_pair_weight}")
+        if pressures.rotation_pair_weight < 0 or not pressures.rotation_pair_max_deg > 0:
             raise ValueError(
                 f"rotation_pair_weight must be >= 0 and rotation_pair_max_deg > 0, got "
-                f"{rotation_pair_weight} and {rotation_pair_max_deg}"
+                f"{pressures.rotation_pair_weight} and {pressures.rotation_pair_max_deg}"
             )
-        self.rotation_pair_weight = rotation_pair_weight
-        self.rotation_pair_max_yaw = math.radians(rotation_pair_max_deg)
 
     def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
         """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
         return disp_to_inv_depth(
-            disp, mapping=self.disp_mapping, min_depth=self.min_depth, max_depth=self.max_depth
+            disp,
+            mapping=self.depth.mapping,
+            min_depth=self.depth.min_depth,
+            max_depth=self.depth.max_depth,
         )
 
     def predict_depth(self, image: torch.Tensor) -> torch.Tensor:
@@ -181,13 +135,13 @@ class SfMModel(nn.Module):
         for RGB-only (``disp`` None)."""
         if disp is None:
             return None
-        if self.detach_depth_for_pose:
+        if self.pose_inputs.detach_depth:
             disp = disp.detach()
         return depth_stream_input(
             disp,
-            representation=self.depth_input,
+            representation=self.pose_inputs.representation,
             inv_depth=self.inv_depth(disp),
-            depth_cap=self.depth_cap,
+            depth_cap=self.pose_inputs.depth_cap,
         )
 
     def predict_pose(
@@ -255,9 +209,9 @@ class SfMModel(nn.Module):
         representation, noise patches (training), normalisation, pose net."""
         first = (rgb_first, self.depth_stream(disp_first))
         second = (rgb_second, self.depth_stream(disp_second))
-        if self.training and self.noise_patches is not None:
+        if self.training and self.augmentation.noise_patches is not None:
             first, second = apply_noise_patches_to_pair(
-                first, second, self.noise_patches, generator=generator
+                first, second, self.augmentation.noise_patches, generator=generator
             )
         (rgb_a, depth_a), (rgb_b, depth_b) = first, second
         return self.pose_net(normalize_image(rgb_a), normalize_image(rgb_b), depth_a, depth_b)
@@ -284,22 +238,25 @@ class SfMModel(nn.Module):
         N = rgb_ctx.shape[1]
         if len(self.context_offsets) != N:
             raise ValueError(f"expected {len(self.context_offsets)} context frames, got {N}")
-        if self.training and self.mirror_probability > 0:
+        if self.training and self.augmentation.mirror_probability > 0:
             # No draw at probability 0, so runs without mirroring keep their random streams.
             rgb_tgt, rgb_ctx, K, _ = mirror_samples(
-                rgb_tgt, rgb_ctx, K, self.mirror_probability, generator=generator
+                rgb_tgt, rgb_ctx, K, self.augmentation.mirror_probability, generator=generator
             )
-        if self.training and self.reversal_probability > 0:
+        if self.training and self.pressures.reversal_probability > 0:
             rgb_ctx, _ = reverse_samples(
-                rgb_ctx, self.context_offsets, self.reversal_probability, generator=generator
+                rgb_ctx,
+                self.context_offsets,
+                self.pressures.reversal_probability,
+                generator=generator,
             )
         offsets, retargeted = None, None
-        if self.training and self.retarget_probability > 0:
+        if self.training and self.pressures.retarget_probability > 0:
             rgb_tgt, rgb_ctx, offsets, retargeted = retarget_to_first_frame(
                 rgb_tgt,
                 rgb_ctx,
                 self.context_offsets,
-                self.retarget_probability,
+                self.pressures.retarget_probability,
                 generator=generator,
             )
         net_tgt, net_ctx = self.network_inputs(rgb_tgt, rgb_ctx, generator)
@@ -312,19 +269,19 @@ class SfMModel(nn.Module):
         loss, depth, warped = self.objective(
             rgb_tgt, rgb_ctx, K, disps, T_ctx_tgt, generator, average_sources=retargeted
         )
-        if self.training and self.static_pair_weight > 0:
+        if self.training and self.pressures.static_pair_weight > 0:
             # The target paired with itself (noise patches drawn for it as for any pair): a
             # net that reads the motion off the first image answers it like the true pairs.
             static_vec = self._pose_vec(net_tgt, net_tgt, disps[0], disps[0], generator)
             moving_vec = transform_to_pose_vec(T_ctx_tgt.flatten(0, 1))  # (B*N, 6)
             static = static_pair_share(static_vec, moving_vec)
             loss = loss._replace(
-                total=loss.total + self.static_pair_weight * static, static_pair=static
+                total=loss.total + self.pressures.static_pair_weight * static, static_pair=static
             )
-        if self.training and self.rotation_pair_weight > 0:
+        if self.training and self.pressures.rotation_pair_weight > 0:
             error = self.rotation_pair_loss(net_tgt, disps[0], K, generator)
             loss = loss._replace(
-                total=loss.total + self.rotation_pair_weight * error, rotation_pair=error
+                total=loss.total + self.pressures.rotation_pair_weight * error, rotation_pair=error
             )
         return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
 
@@ -341,7 +298,7 @@ class SfMModel(nn.Module):
         pairs, disps = rotation_pairs(
             rgb,
             K,
-            self.rotation_pair_max_yaw,
+            self.pressures.rotation_pair_max_yaw,
             extra=disp if self.pose_net.two_stream else None,
             generator=generator,
         )
@@ -353,11 +310,11 @@ class SfMModel(nn.Module):
         self, rgb_tgt: torch.Tensor, rgb_ctx: torch.Tensor, generator: torch.Generator | None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Colour-jittered copies (training only) of target (B, 3, H, W) and contexts."""
-        if not (self.training and self.color_jitter is not None):
+        if not (self.training and self.augmentation.color_jitter is not None):
             return rgb_tgt, rgb_ctx
         frames = color_jitter(
             torch.cat([rgb_tgt.unsqueeze(1), rgb_ctx], dim=1),
-            self.color_jitter,
+            self.augmentation.color_jitter,
             generator=generator,
         )  # (B, 1+N, 3, H, W)
         return frames[:, 0], frames[:, 1:]
@@ -381,7 +338,9 @@ class SfMModel(nn.Module):
         disps = self.depth_net(net_tgt)  # per scale (B, 1, H_s, W_s)
         ctx_disps: list[torch.Tensor | None] = [None] * N
         if self.pose_net.two_stream:
-            with torch.set_grad_enabled(torch.is_grad_enabled() and not self.detach_depth_for_pose):
+            with torch.set_grad_enabled(
+                torch.is_grad_enabled() and not self.pose_inputs.detach_depth
+            ):
                 flat = self.depth_net(net_ctx.reshape(B * N, C, H, W))[0]  # (B*N, 1, H, W)
             ctx_disps = list(flat.reshape(B, N, 1, H, W).unbind(dim=1))
 
@@ -435,10 +394,10 @@ class SfMModel(nn.Module):
             rgb_ctx,
             warped,
             inv_depths,
-            ssim_weight=self.ssim_weight,
-            smoothness_weight=self.smoothness_weight,
-            automask=self.automask,
-            min_over_sources=self.min_over_sources,
+            ssim_weight=self.objective_spec.ssim_weight,
+            smoothness_weight=self.objective_spec.smoothness_weight,
+            automask=self.objective_spec.automask,
+            min_over_sources=self.objective_spec.min_over_sources,
             average_sources=average_sources,
             generator=generator,
         )
@@ -458,7 +417,7 @@ class SfMModel(nn.Module):
             depth_tgt.repeat_interleave(N, dim=0),  # (B*N, 1, H, W), sample-major like ctx
             T_ctx_tgt.reshape(B * N, 4, 4),
             K.repeat_interleave(N, dim=0),
-            padding_mode=self.padding_mode,
+            padding_mode=self.objective_spec.padding_mode,
         )
         return warped.reshape(B, N, C, H, W)
 

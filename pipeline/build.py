@@ -14,6 +14,7 @@ import torch
 
 from models.augment import ColorJitterSpec, NoisePatchSpec
 from models.depth_net import DispNet
+from models.options import Augmentation, DepthMapping, ObjectiveSpec, PoseInputs, Pressures
 from models.pose_net import PoseNet
 from models.sfm import SfMModel
 from pipeline.config import ColorJitterConfig, NoisePatchConfig, TrainConfig
@@ -58,25 +59,27 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
         build_depth_net(cfg),
         build_pose_net(cfg),
         context_offsets=cfg.data.context_offsets,
-        disp_mapping=depth.disp_mapping,
-        min_depth=depth.min_depth,
-        max_depth=depth.max_depth,
-        depth_input=pose.depth_input,
-        depth_cap=pose.depth_cap,
-        detach_depth_for_pose=pose.detach_depth,
-        ssim_weight=loss.ssim_weight,
-        smoothness_weight=loss.smoothness_weight,
-        static_pair_weight=loss.static_pair_weight,
-        rotation_pair_weight=loss.rotation_pair_weight,
-        rotation_pair_max_deg=loss.rotation_pair_max_deg,
-        automask=loss.automask,
-        min_over_sources=loss.min_over_sources,
-        padding_mode=loss.padding_mode,
-        noise_patches=augmentation_spec(cfg.augment.noise_patches, NoisePatchSpec),
-        color_jitter=augmentation_spec(cfg.augment.color_jitter, ColorJitterSpec),
-        mirror_probability=cfg.augment.mirror_probability,
-        reversal_probability=cfg.augment.reversal_probability,
-        retarget_probability=cfg.augment.retarget_probability,
+        depth=DepthMapping(depth.disp_mapping, depth.min_depth, depth.max_depth),
+        pose_inputs=PoseInputs(pose.depth_input, pose.depth_cap, pose.detach_depth),
+        objective=ObjectiveSpec(
+            ssim_weight=loss.ssim_weight,
+            smoothness_weight=loss.smoothness_weight,
+            automask=loss.automask,
+            min_over_sources=loss.min_over_sources,
+            padding_mode=loss.padding_mode,
+        ),
+        augmentation=Augmentation(
+            noise_patches=augmentation_spec(cfg.augment.noise_patches, NoisePatchSpec),
+            color_jitter=augmentation_spec(cfg.augment.color_jitter, ColorJitterSpec),
+            mirror_probability=cfg.augment.mirror_probability,
+        ),
+        pressures=Pressures(
+            reversal_probability=cfg.augment.reversal_probability,
+            retarget_probability=cfg.augment.retarget_probability,
+            static_pair_weight=loss.static_pair_weight,
+            rotation_pair_weight=loss.rotation_pair_weight,
+            rotation_pair_max_deg=loss.rotation_pair_max_deg,
+        ),
     )
 
 

@@ -390,10 +390,9 @@ def sample_panel(model: SfMModel, batch: Mapping[str, torch.Tensor]) -> np.ndarr
     try:
         tgt, ctx, K = (batch[name][:1] for name in ("rgb_tgt", "rgb_ctx", "K"))
         out = model(tgt, ctx, K, generator=generator)
-        warped_errors = per_source_photometric_errors(
-            out.warped, tgt, ssim_weight=model.ssim_weight
-        )
-        identity_errors = per_source_photometric_errors(ctx, tgt, ssim_weight=model.ssim_weight)
+        ssim_weight = model.objective_spec.ssim_weight
+        warped_errors = per_source_photometric_errors(out.warped, tgt, ssim_weight=ssim_weight)
+        identity_errors = per_source_photometric_errors(ctx, tgt, ssim_weight=ssim_weight)
         automask = min_reprojection(warped_errors, identity_errors, generator=generator).automask[
             0, 0
         ]

@@ -63,10 +63,10 @@ def _measure(preset: str, repeats: int, tuned_runtime: bool) -> dict[str, Any]:
         disps = model.depth_net(tgt)
         ctx_depth: list[torch.Tensor | None] = [None] * N
         if model.pose_net.two_stream:
-            with torch.set_grad_enabled(not model.detach_depth_for_pose):
+            with torch.set_grad_enabled(not model.pose_inputs.detach_depth):
                 flat = model.depth_net(ctx.reshape(B * N, 3, H, W))[0]
             ctx_depth = list(flat.reshape(B, N, 1, H, W).unbind(1))
-        depth_tgt = disps[0].detach() if model.detach_depth_for_pose else disps[0]
+        depth_tgt = disps[0].detach() if model.pose_inputs.detach_depth else disps[0]
         poses = [
             model.pose_net(
                 normalize_image(tgt),

@@ -205,11 +205,13 @@ def loss_scan(model, worlds: list[World]) -> dict[str, list[float]]:
                     T = truth.clone()
                     T[:, :3, 3] *= float(ratio) * scale
                     for name, (automask, minimum) in variants.items():
-                        model.automask, model.min_over_sources = automask, minimum
+                        model.objective_spec = model.objective_spec._replace(
+                            automask=automask, min_over_sources=minimum
+                        )
                         loss, _, _ = model.objective(tgt, ctx, K, disps, T[None])
                         totals[name][j] += float(loss.photometric)
             count += 1
-    model.automask, model.min_over_sources = True, True
+    model.objective_spec = model.objective_spec._replace(automask=True, min_over_sources=True)
     return {name: (values / count).tolist() for name, values in totals.items()}
 
 

@@ -77,8 +77,8 @@ def clean_loss(
         ctx,
         warped,
         inv_depths,
-        ssim_weight=model.ssim_weight,
-        smoothness_weight=model.smoothness_weight,
+        ssim_weight=model.objective_spec.ssim_weight,
+        smoothness_weight=model.objective_spec.smoothness_weight,
         automask=False,
     )
 
@@ -98,11 +98,12 @@ def test_noise_patches_reach_pose_inputs_but_never_the_loss_images() -> None:
     torch.testing.assert_close(out.warped, model.warp_contexts(ctx, out.depth, out.T_ctx_tgt, K))
 
     # ... while the pose net did see patched inputs: without patches its output differs.
-    model.noise_patches = None
+    model.augmentation = model.augmentation._replace(noise_patches=None)
     unpatched = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
     assert not torch.allclose(unpatched.T_ctx_tgt, out.T_ctx_tgt)
     # Evaluation never applies them.
-    model.noise_patches = build_sfm_model(cfg).noise_patches
+    patches = build_sfm_model(cfg).augmentation.noise_patches
+    model.augmentation = model.augmentation._replace(noise_patches=patches)
     model.eval()
     with torch.no_grad():
         eval_a = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
@@ -114,7 +115,7 @@ def test_noise_patches_reach_pose_inputs_but_never_the_loss_images() -> None:
 def test_detach_depth_controls_gradient_from_pose_into_depth_net(detach: bool) -> None:
     model = build_sfm_model(small_config(f"pose_net.detach_depth={str(detach).lower()}"))
     model.train()
-    model.noise_patches = None
+    model.augmentation = model.augmentation._replace(noise_patches=None)
     out = model(torch.rand(1, 3, 64, 64), torch.rand(1, 2, 3, 64, 64), make_K(64, 64))
     grads = torch.autograd.grad(
         out.T_ctx_tgt.sum(), list(model.depth_net.parameters()), allow_unused=True
@@ -133,7 +134,7 @@ def test_color_jitter_changes_network_inputs_not_loss_targets() -> None:
     model.train()
     tgt, ctx, K = torch.rand(1, 3, 64, 64), torch.rand(1, 2, 3, 64, 64), make_K(64, 64)
     jittered = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
-    model.color_jitter = None
+    model.augmentation = model.augmentation._replace(color_jitter=None)
     plain = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
     assert not torch.allclose(jittered.disps[0], plain.disps[0])  # the nets saw other pixels
     torch.testing.assert_close(jittered.loss.total, clean_loss(model, jittered, tgt, ctx, K).total)

@@ -14,11 +14,12 @@ def test_paper_model_follows_config() -> None:
     cfg = load_config("cpu", overrides=["pose_net.fusion=learned", "loss.padding_mode=zeros"])
     model = build_sfm_model(cfg)
     assert model.pose_net.two_stream and model.pose_net.fusion == "learned"
-    assert model.padding_mode == "zeros"
-    assert model.noise_patches is not None
-    assert model.noise_patches.coverage == cfg.augment.noise_patches.coverage
-    assert model.noise_patches.side_px == cfg.augment.noise_patches.side_px
-    assert model.color_jitter is not None and model.color_jitter.hue == 0.1
+    assert model.objective_spec.padding_mode == "zeros"
+    assert model.augmentation.noise_patches is not None
+    assert model.augmentation.noise_patches.coverage == cfg.augment.noise_patches.coverage
+    assert model.augmentation.noise_patches.side_px == cfg.augment.noise_patches.side_px
+    jitter = model.augmentation.color_jitter
+    assert jitter is not None and jitter.hue == 0.1
     off = build_sfm_model(
         load_config(
             "cpu",
@@ -29,7 +30,7 @@ def test_paper_model_follows_config() -> None:
             ],
         )
     )
-    assert off.noise_patches is None and off.color_jitter is None
+    assert off.augmentation.noise_patches is None and off.augmentation.color_jitter is None
     assert off.pose_net.depth_tower is None
 
 
