@@ -52,20 +52,22 @@ class WorldSet:
     names: tuple[str, ...]
 
 
-def _config(paths: tuple[str, ...], seed: int, count: int, frames: int, start: int = 0,
-            size: int = SIZE) -> SynthConfig:  # fmt: skip
+def world_config(paths: tuple[str, ...], seed: int, count: int, frames: int, start: int = 0,
+                 size: int = SIZE) -> SynthConfig:  # fmt: skip
+    """The generator's settings for ``count`` worlds along KITTI ``paths`` (cycled)."""
     return SynthConfig(num_sequences=count, num_frames=frames, width=size, height=size,
                        seed=seed, path="kitti", kitti_sequences=paths,
                        kitti_start=start)  # fmt: skip
 
 
 def write_train(root: Path, worlds: int = TRAIN_WORLDS, frames: int = TRAIN_FRAMES) -> WorldSet:
-    write_dataset(_config(TRAIN_PATHS, TRAIN_SEED, worlds, frames), "kitti", root, workers=2)
+    write_dataset(world_config(TRAIN_PATHS, TRAIN_SEED, worlds, frames), "kitti", root, workers=2)
     return WorldSet(root, tuple(f"{i:02d}" for i in range(worlds)))
 
 
 def write_val(root: Path, frames: int = VAL_FRAMES) -> WorldSet:
-    write_dataset(_config(VAL_PATHS, VAL_SEED, len(VAL_PATHS), frames), "kitti", root, workers=2)
+    config = world_config(VAL_PATHS, VAL_SEED, len(VAL_PATHS), frames)
+    write_dataset(config, "kitti", root, workers=2)
     return WorldSet(root, tuple(f"{i:02d}" for i in range(len(VAL_PATHS))))
 
 
@@ -81,8 +83,8 @@ def write_test(root: Path, frames: int | None = None) -> WorldSet:
     for seed in TEST_SEEDS:
         for group in TEST_GROUPS:
             part = root / f"part-s{seed}-{group.start}-{'-'.join(group.paths)}"
-            config = _config(group.paths, seed, len(group.paths), frames or group.frames,
-                             group.start)  # fmt: skip
+            config = world_config(group.paths, seed, len(group.paths), frames or group.frames,
+                                  group.start)  # fmt: skip
             write_dataset(config, "kitti", part, workers=2)
             for index, path in enumerate(group.paths):
                 name = test_world_name(path, seed)

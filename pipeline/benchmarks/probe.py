@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 import torch
 
-from ingest.synthetic import SynthConfig, make_sequence, render_sequence
+from ingest.synthetic import make_sequence, render_sequence
 from pipeline import cli
 from pipeline.averaging import WeightAverage
 from pipeline.benchmarks.learning_worlds import (
@@ -47,6 +47,7 @@ from pipeline.benchmarks.learning_worlds import (
     VAL_FRAMES,
     VAL_PATHS,
     VAL_SEED,
+    world_config,
 )
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
 from pipeline.config import load_config, to_flat_dict
@@ -75,8 +76,7 @@ class World:
 def render_worlds(paths: tuple[str, ...], seed: int, count: int, frames: int) -> list[World]:
     """``count`` worlds along KITTI ``paths`` (cycled), cached as one npz per set."""
     cache = OUT / f"worlds-{'-'.join(paths)}-s{seed}-n{count}-f{frames}-{SIZE}.npz"
-    config = SynthConfig(num_sequences=count, num_frames=frames, width=SIZE, height=SIZE,
-                         seed=seed, path="kitti", kitti_sequences=paths)  # fmt: skip
+    config = world_config(paths, seed, count, frames)
     if cache.is_file():
         data = np.load(cache)
         return [_world(data[f"jpeg{i}"], data[f"depth{i}"], data[f"poses{i}"], data["K"])
