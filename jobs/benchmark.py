@@ -8,6 +8,7 @@
     python jobs/benchmark.py loader [--quick]
     python jobs/benchmark.py learning [--steps N] [--seeds 1,2] [--arm-steps N] ...
     python jobs/benchmark.py probe --name NAME --steps N [--set KEY=VALUE] ...   (no section)
+    python jobs/benchmark.py tower-probe --name NAME [--set pose_net.KEY=VALUE] ... (no section)
 
 Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
 markers), so re-running one benchmark never loses another's numbers. Numbers that are
@@ -48,6 +49,10 @@ def main(argv: list[str] | None = None) -> int:
         from pipeline.benchmarks.probe import main as probe
 
         return probe(argv[1:])
+    if argv[:1] == ["tower-probe"]:  # the supervised pose-tower probe: no section either
+        from pipeline.benchmarks.tower_probe import main as tower_probe
+
+        return tower_probe(argv[1:])
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -31,10 +31,20 @@ Decisions the paper leaves open (docs/method.md f.1, f.3), each a constructor ar
   channel instead of something the conv must first learn to compute by cancelling two large,
   nearly equal appearance terms. In a supervised probe of the tower this is what made it
   compare its frames soonest (docs/research-notes.md).
+- ``rgb_tower``: ``"paper"`` (default), the tower above on the stacked pair. ``"correlation"``
+  is **not the paper's**: an extra arm with capacity made for comparing frames (FlowNetC's
+  correlation layer). A shared encoder (the paper tower's first two convs) maps each frame to
+  a feature map at 1/4 resolution, ``local_correlation`` compares the two maps at every
+  displacement of up to ``CORRELATION_MAX_DISPLACEMENT`` feature pixels, and the paper
+  tower's remaining five convs read the cost volume beside the first frame's features. A
+  motion then shows up as which displacement matches, a product of the two frames that the
+  paper's tower (convolutions and ReLUs, sums of the inputs) must first learn to build.
+  ``pair_input`` applies to the stacked towers only (the paper's RGB tower, the depth tower).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Literal
 
 import torch
@@ -52,8 +62,33 @@ DEPTH_PAIR_CHANNELS = 2
 # (SfMLearner; monodepth2 #260: it only matters early on).
 POSE_OUTPUT_SCALE = 0.01
 
+# The correlation tower compares its frames' 1/4-resolution features at up to this many
+# feature pixels each way (16 input pixels): the largest flows at 128x128 are about 10-20 px.
+CORRELATION_MAX_DISPLACEMENT = 4
+# Paper-tower layers that make the correlation tower's shared per-frame encoder.
+CORRELATION_ENCODER_LAYERS = 2
+
 Fusion = Literal["mean", "learned", "concat"]
 PairInput = Literal["frames", "difference"]
+RgbTower = Literal["paper", "correlation"]
+
+
+def _tower_layers(
+    in_channels: int, first: int, last: int, *, width_mult: float, group_norm: bool,
+    group_norm_groups: int,
+) -> tuple[nn.Sequential, int]:  # fmt: skip
+    """The paper tower's stride-2 conv (+ GroupNorm) + ReLU layers ``first..last-1`` and
+    their output channels."""
+    layers: list[nn.Module] = []
+    in_ch = in_channels
+    for width, kernel in zip(TOWER_WIDTHS[first:last], TOWER_KERNELS[first:last], strict=True):
+        out_ch = scaled_width(width, width_mult)
+        layers.append(nn.Conv2d(in_ch, out_ch, kernel, stride=2, padding=(kernel - 1) // 2))
+        if group_norm:
+            layers.append(group_norm_layer(out_ch, group_norm_groups))
+        layers.append(nn.ReLU(inplace=True))
+        in_ch = out_ch
+    return nn.Sequential(*layers), in_ch
 
 
 class PoseTower(nn.Module):
@@ -68,20 +103,85 @@ class PoseTower(nn.Module):
         group_norm_groups: int = GROUP_NORM_GROUPS,
     ) -> None:
         super().__init__()
-        layers: list[nn.Module] = []
-        in_ch = in_channels
-        for width, kernel in zip(TOWER_WIDTHS, TOWER_KERNELS, strict=True):
-            out_ch = scaled_width(width, width_mult)
-            layers.append(nn.Conv2d(in_ch, out_ch, kernel, stride=2, padding=(kernel - 1) // 2))
-            if group_norm:
-                layers.append(group_norm_layer(out_ch, group_norm_groups))
-            layers.append(nn.ReLU(inplace=True))
-            in_ch = out_ch
-        self.layers = nn.Sequential(*layers)
-        self.out_channels = in_ch
+        self.layers, self.out_channels = _tower_layers(
+            in_channels, 0, len(TOWER_WIDTHS), width_mult=width_mult, group_norm=group_norm,
+            group_norm_groups=group_norm_groups,
+        )  # fmt: skip
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.layers(x)
+
+
+def local_correlation(a: torch.Tensor, b: torch.Tensor, max_displacement: int) -> torch.Tensor:
+    """FlowNetC's correlation: how well ``a`` at each pixel matches ``b`` displaced from it.
+
+    Computed as all pixel pairs' products by one batched matrix product, then the band of
+    displacements gathered from it: on a CPU this is several times faster than shifting and
+    multiplying the maps once per displacement (memory-bound), at O((h w)^2) memory per
+    sample (4 MiB for the 32x32 maps of a 128x128 input).
+
+    Args:
+        a, b: (B, C, h, w) feature maps.
+        max_displacement: d, the largest displacement in pixels along each axis.
+
+    Returns:
+        (B, (2d+1)^2, h, w): channel ``(dy + d) * (2d + 1) + (dx + d)`` is the channel mean of
+        ``a[:, :, y, x] * b[:, :, y + dy, x + dx]``, 0 where that falls outside ``b``.
+    """
+    B, C, h, w = a.shape
+    products = torch.bmm(a.flatten(2).transpose(1, 2), b.flatten(2)) / C  # (B, hw, hw)
+    index, inside = _displacement_band(h, w, max_displacement, a.device)  # (hw, D)
+    costs = products.gather(2, index.expand(B, -1, -1)) * inside.to(a.dtype)  # (B, hw, D)
+    return costs.transpose(1, 2).reshape(B, index.shape[1], h, w)
+
+
+@functools.lru_cache(maxsize=8)
+def _displacement_band(h: int, w: int, d: int, device: torch.device
+                       ) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """For each pixel of an h x w map (row-major) and each displacement (dy, dx) with
+    |dy|, |dx| <= d (dy-major), the flat index of the displaced pixel (0 where it is outside)
+    and whether it is inside: two (h w, (2d+1)^2) tensors."""
+    steps = torch.arange(-d, d + 1)
+    dy, dx = torch.meshgrid(steps, steps, indexing="ij")
+    y, x = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    ty = y.reshape(-1, 1) + dy.reshape(1, -1)
+    tx = x.reshape(-1, 1) + dx.reshape(1, -1)
+    inside = (ty >= 0) & (ty < h) & (tx >= 0) & (tx < w)
+    index = torch.where(inside, ty * w + tx, torch.zeros_like(ty))
+    return index.to(device), inside.to(device)
+
+
+def unit_features(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+    """(B, C, h, w) features centred and scaled to unit RMS over the channels at each pixel,
+    so that ``local_correlation`` of two such maps is a correlation coefficient in [-1, 1]:
+    a match peaks whatever the features' overall level (post-ReLU features are all positive,
+    and their raw products grow with brightness rather than with the match)."""
+    centred = x - x.mean(dim=1, keepdim=True)
+    return centred / centred.pow(2).mean(dim=1, keepdim=True).add(eps).sqrt()
+
+
+class CorrelationTower(nn.Module):
+    """The extra arm's RGB tower (module docstring, ``rgb_tower``): a shared per-frame
+    encoder, ``local_correlation`` of the two feature maps, then the paper tower's last
+    convs on the cost volume and the first frame's features."""
+
+    def __init__(self, *, width_mult: float, group_norm: bool,
+                 group_norm_groups: int = GROUP_NORM_GROUPS) -> None:  # fmt: skip
+        super().__init__()
+        norm = {"width_mult": width_mult, "group_norm": group_norm,
+                "group_norm_groups": group_norm_groups}  # fmt: skip
+        split = CORRELATION_ENCODER_LAYERS
+        self.encoder, features = _tower_layers(3, 0, split, **norm)
+        costs = (2 * CORRELATION_MAX_DISPLACEMENT + 1) ** 2
+        self.layers, self.out_channels = _tower_layers(
+            costs + features, split, len(TOWER_WIDTHS), **norm
+        )
+
+    def forward(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) frames -> (B, C, h, w) feature map before the prediction conv."""
+        a, b = self.encoder(first), self.encoder(second)
+        costs = local_correlation(unit_features(a), unit_features(b), CORRELATION_MAX_DISPLACEMENT)
+        return self.layers(torch.cat([costs, a], dim=1))
 
 
 def _predict(head: nn.Conv2d, features: torch.Tensor) -> torch.Tensor:
@@ -100,6 +200,7 @@ class PoseNet(nn.Module):
         group_norm_groups: groups of each GroupNorm (module docstring).
         pair_input: ``"frames"`` or ``"difference"`` (module docstring).
         difference_gain: the factor on ``x2 - x1`` for ``"difference"``.
+        rgb_tower: ``"paper"`` or ``"correlation"`` (not the paper's; module docstring).
     """
 
     def __init__(
@@ -112,12 +213,15 @@ class PoseNet(nn.Module):
         group_norm_groups: int = GROUP_NORM_GROUPS,
         pair_input: PairInput = "frames",
         difference_gain: float = 1.0,
+        rgb_tower: RgbTower = "paper",
     ) -> None:
         super().__init__()
         if fusion not in ("mean", "learned", "concat"):
             raise ValueError(f"unknown fusion {fusion!r}; use 'mean', 'learned' or 'concat'")
         if pair_input not in ("frames", "difference"):
             raise ValueError(f"unknown pair_input {pair_input!r}; use 'frames' or 'difference'")
+        if rgb_tower not in ("paper", "correlation"):
+            raise ValueError(f"unknown rgb_tower {rgb_tower!r}; use 'paper' or 'correlation'")
         if group_norm_groups < 1 or difference_gain <= 0:
             raise ValueError("group_norm_groups must be >= 1 and difference_gain > 0")
         self.two_stream = two_stream
@@ -125,7 +229,11 @@ class PoseNet(nn.Module):
         self.pair_input: PairInput = pair_input
         self.difference_gain = difference_gain
         norm = {"group_norm": group_norm, "group_norm_groups": group_norm_groups}
-        self.rgb_tower = PoseTower(RGB_PAIR_CHANNELS, width_mult=width_mult, **norm)
+        self.rgb_tower: PoseTower | CorrelationTower = (
+            PoseTower(RGB_PAIR_CHANNELS, width_mult=width_mult, **norm)
+            if rgb_tower == "paper"
+            else CorrelationTower(width_mult=width_mult, **norm)
+        )
         feat = self.rgb_tower.out_channels
         self.depth_tower = (
             PoseTower(DEPTH_PAIR_CHANNELS, width_mult=width_mult, **norm) if two_stream else None
@@ -149,7 +257,10 @@ class PoseNet(nn.Module):
         when some gradient reaches this layer: all-zero gradient here means a layer further
         in has every ReLU off for every sample (a "dead" tower whose output is a constant).
         """
-        layers: dict[str, nn.Module] = {"rgb": self.rgb_tower.layers[0]}
+        rgb = self.rgb_tower
+        layers: dict[str, nn.Module] = {
+            "rgb": rgb.encoder[0] if isinstance(rgb, CorrelationTower) else rgb.layers[0]
+        }
         if self.depth_tower is not None:
             layers["depth"] = self.depth_tower.layers[0]
         return layers
@@ -176,7 +287,11 @@ class PoseNet(nn.Module):
         Returns:
             (B, 6) pose vector of ``T_second_first``, ``[tx, ty, tz, rx, ry, rz]``.
         """
-        rgb_features = self.rgb_tower(self.pair(rgb_first, rgb_second))
+        rgb_features = (
+            self.rgb_tower(rgb_first, rgb_second)
+            if isinstance(self.rgb_tower, CorrelationTower)
+            else self.rgb_tower(self.pair(rgb_first, rgb_second))
+        )
         if self.depth_tower is None:
             return _predict(self.rgb_head, rgb_features)
         if depth_first is None or depth_second is None:

@@ -36,6 +36,7 @@ def build_pose_net(cfg: TrainConfig) -> PoseNet:
         group_norm_groups=pose.group_norm_groups,
         pair_input=pose.pair_input,
         difference_gain=pose.difference_gain,
+        rgb_tower=pose.rgb_tower,
     )
 
 

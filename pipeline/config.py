@@ -59,6 +59,9 @@ class PoseNetConfig:
     # difference_gain x their difference ("difference": the same function class; pose_net).
     pair_input: Literal["frames", "difference"] = "frames"
     difference_gain: float = 1.0
+    # "correlation": an extra arm, not the paper's: the RGB tower compares its frames'
+    # features by a correlation layer (FlowNetC; models.pose_net).
+    rgb_tower: Literal["paper", "correlation"] = "paper"
 
 
 @dataclass(**_FROZEN)

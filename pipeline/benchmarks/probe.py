@@ -220,26 +220,42 @@ SHOWN = (("static_t_share", "static"), ("stride2_step_ratio", "stride2"), ("yaw_
          ("t_rel_snippet_vs_straight", "t_rel/str"), ("depth_abs_rel", "abs rel"))  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="benchmark probe", description=__doc__, formatter_class=cli.HelpFormatter
-    )
+def probe_parser(prog: str, description: str | None, *, steps: int, threads: int
+                 ) -> argparse.ArgumentParser:  # fmt: skip
+    """The arguments every probe takes (``--name``, ``--steps``, ``--eval-every``, ``--seed``,
+    ``--train-worlds``, ``--set``, ``--config``, ``--threads``)."""
+    p = argparse.ArgumentParser(prog=prog, description=description,
+                                formatter_class=cli.HelpFormatter)  # fmt: skip
     p.add_argument("--name", required=True)
-    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--steps", type=int, default=steps)
     p.add_argument("--eval-every", type=int, default=500)
-    p.add_argument("--stride", choices=sorted(STRIDES), default="1")
-    p.add_argument("--snippet", type=int, choices=sorted(SNIPPETS), default=3)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--train-worlds", type=int, default=48)
-    p.add_argument("--set", dest="overrides", action="append", default=[])
-    p.add_argument(
-        "--config",
-        dest="configs",
-        action="append",
-        default=[],
-        help="TOML files over the cpu preset (infra/experiments)",
-    )
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], help="KEY=VALUE")
+    p.add_argument("--config", dest="configs", action="append", default=[],
+                   help="TOML files over the cpu preset (infra/experiments)")  # fmt: skip
+    p.add_argument("--threads", type=int, default=threads, help="torch threads (0: torch's)")
+    return p
+
+
+def record_evaluation(record: dict, metrics: dict[str, float], *, step: int, started: float,
+                      losses: list[float], shown: tuple[tuple[str, str], ...]) -> None:  # fmt: skip
+    """Add an evaluation at ``step`` to ``record``, print its ``shown`` metrics and write the
+    record to ``data/probe/NAME.json``."""
+    metrics |= {"step": step, "minutes": (time.monotonic() - started) / 60,
+                "train_loss": float(np.mean(losses[-100:]))}  # fmt: skip
+    record["evaluations"].append(metrics)
+    text = "  ".join(f"{label} {metrics.get(key, math.nan):.2f}" for key, label in shown)
+    print(f"{record['name']} step {step} ({metrics['minutes']:.1f} min, loss "
+          f"{metrics['train_loss']:.3f}): {text}", flush=True)  # fmt: skip
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / f"{record['name']}.json").write_text(json.dumps(record, indent=1, default=float))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = probe_parser("benchmark probe", __doc__, steps=1500, threads=0)
+    p.add_argument("--stride", choices=sorted(STRIDES), default="1")
+    p.add_argument("--snippet", type=int, choices=sorted(SNIPPETS), default=3)
     p.add_argument("--loss-scan", action="store_true", help="at the end: loss vs step scale")
     args = p.parse_args(argv)
     tune_cpu_runtime()
@@ -272,14 +288,8 @@ def main(argv: list[str] | None = None) -> int:
         average.update(model)
         losses.append(terms["loss"])
         if step % args.eval_every == 0 or step == args.steps:
-            metrics = evaluate(average.model, cfg, val)
-            metrics |= {"step": step, "minutes": (time.monotonic() - started) / 60,
-                        "train_loss": float(np.mean(losses[-100:]))}  # fmt: skip
-            record["evaluations"].append(metrics)
-            shown = "  ".join(f"{label} {metrics.get(key, math.nan):.2f}" for key, label in SHOWN)
-            print(f"{args.name} step {step} ({metrics['minutes']:.1f} min): {shown}", flush=True)
-            OUT.mkdir(parents=True, exist_ok=True)
-            (OUT / f"{args.name}.json").write_text(json.dumps(record, indent=1, default=float))
+            record_evaluation(record, evaluate(average.model, cfg, val), step=step,
+                              started=started, losses=losses, shown=SHOWN)  # fmt: skip
     if args.loss_scan:
         record["loss_scan"] = {"scales": SCAN_SCALES, **loss_scan(average.model, val)}
         for name, values in record["loss_scan"].items():

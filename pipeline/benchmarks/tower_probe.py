@@ -1,0 +1,170 @@
+"""A supervised probe of the pose net's RGB tower: given the true motions, does it learn to
+measure the motion between its two frames, and how soon?
+
+    python jobs/benchmark.py tower-probe --name NAME [--steps 3000] [--set pose_net.KEY=VALUE ...]
+        [--config FILE.toml] [--batch 8] [--lr 1e-3] [--train-worlds 48] [--eval-every 500]
+        [--seed 1] [--threads 1]
+
+The self-supervised probe (``python jobs/benchmark.py probe``) needs about an hour for 2000
+steps and mixes the question with the depth net's own learning. This one trains the RGB tower
+alone (the ``cpu`` preset's ``pose_net`` with the overrides, RGB-only) on pairs of the learning
+benchmark's training worlds, ``(I_t, I_t+k)`` with the stride k of 1 or 2 drawn per pair (so
+the first image does not fix the step) and a whole-pair mirror with probability 0.5, against
+the true motion ``T_second_first``: an L1 loss on each pose component, divided by its
+standard deviation over the training pairs. It has labels the product never has, so it bounds
+how fast a tower can learn to compare, not what self-supervision reaches. Every
+``--eval-every`` steps it scores on the validation worlds (``learning_worlds``; the test
+worlds are never touched): static share (truth 0), stride-2 ratio (truth about 2), yaw gain
+and correlation, step-length correlation. The record goes to ``data/probe/NAME.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+import numpy as np
+import torch
+
+from models.depth_net import normalize_image
+from models.geometry import mirror_pose_vec, pose_vec_to_transform, transform_to_pose_vec
+from models.pose_net import PoseNet
+from pipeline.benchmarks.learning_worlds import (
+    TRAIN_FRAMES,
+    TRAIN_PATHS,
+    TRAIN_SEED,
+    VAL_FRAMES,
+    VAL_PATHS,
+    VAL_SEED,
+)
+from pipeline.benchmarks.probe import World, probe_parser, record_evaluation, render_worlds
+from pipeline.build import build_pose_net
+from pipeline.config import load_config, to_flat_dict
+from pipeline.metrics.diagnostics import (
+    motion_correlations,
+    static_pair_shares,
+    stride2_step_ratios,
+)
+from pipeline.runtime import tune_cpu_runtime
+
+STRIDES = (1, 2)
+MIRROR_PROBABILITY = 0.5
+# The regressed target is the pose vector with its translation in these units of metres, so
+# that a tower's output (scaled by POSE_OUTPUT_SCALE) starts near the targets' size.
+TRANSLATION_UNIT_M = 20.0
+STD_PAIRS = 4000  # training pairs drawn once for each component's standard deviation
+EVAL_BATCH = 64
+
+
+def true_motions(world: World, first: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """(M, 6) pose vectors of ``T_second_first`` for the pairs (first, first + k), translation
+    in ``TRANSLATION_UNIT_M``."""
+    poses = torch.from_numpy(world.poses).double()  # (F, 4, 4) T_world_cam
+    T = torch.linalg.inv(poses[first + k]) @ poses[first]  # (M, 4, 4)
+    vec = transform_to_pose_vec(T).numpy()
+    vec[:, :3] /= TRANSLATION_UNIT_M
+    return vec.astype(np.float32)
+
+
+def images(frames: np.ndarray) -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, H, W) network-normalised float."""
+    return normalize_image(torch.from_numpy(frames).movedim(-1, -3).float() / 255.0)
+
+
+def draw_pairs(worlds: list[World], batch: int, rng: np.random.Generator
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
+    """``batch`` pairs in worlds drawn per pair: first (B, 3, H, W), second, target (B, 6)."""
+    firsts, seconds, targets = [], [], []
+    for _ in range(batch):
+        world = worlds[rng.integers(len(worlds))]
+        k = int(rng.choice(STRIDES))
+        t = int(rng.integers(0, len(world.frames) - k))
+        firsts.append(world.frames[t])
+        seconds.append(world.frames[t + k])
+        targets.append(true_motions(world, np.array([t]), np.array([k]))[0])
+    first, second = images(np.stack(firsts)), images(np.stack(seconds))
+    target = torch.from_numpy(np.stack(targets))
+    mirror = torch.from_numpy(rng.random(batch) < MIRROR_PROBABILITY)
+    first[mirror], second[mirror] = first[mirror].flip(-1), second[mirror].flip(-1)
+    target[mirror] = mirror_pose_vec(target[mirror])
+    return first, second, target
+
+
+def component_std(worlds: list[World], rng: np.random.Generator) -> torch.Tensor:
+    """(6,) standard deviation of each target component over ``STD_PAIRS`` training pairs."""
+    rows = []
+    for _ in range(STD_PAIRS):
+        world = worlds[rng.integers(len(worlds))]
+        k = int(rng.choice(STRIDES))
+        t = int(rng.integers(0, len(world.frames) - k))
+        rows.append(true_motions(world, np.array([t]), np.array([k]))[0])
+    return torch.from_numpy(np.stack(rows).std(axis=0)).clamp(min=1e-6)
+
+
+def predict(net: PoseNet, world: World, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """(M, 4, 4) predicted ``T_second_first`` in metres for frame index pairs (M,)."""
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(first), EVAL_BATCH):
+            a, b = first[i : i + EVAL_BATCH], second[i : i + EVAL_BATCH]
+            out.append(net(images(world.frames[a]), images(world.frames[b])))
+    vec = torch.cat(out).double()
+    vec[:, :3] *= TRANSLATION_UNIT_M
+    return pose_vec_to_transform(vec).numpy()
+
+
+def evaluate(net: PoseNet, worlds: list[World]) -> dict[str, float]:
+    """Mean over the worlds of the comparison diagnostics."""
+    net.eval()
+    rows = []
+    for world in worlds:
+        t = np.arange(len(world.frames) - 2)
+        moving = predict(net, world, t, t + 1)
+        metrics = static_pair_shares(predict(net, world, t, t), moving)
+        metrics |= stride2_step_ratios(predict(net, world, t, t + 2), moving, world.poses)
+        chained = [np.eye(4)]
+        for T in moving:  # T_world_cam of the next frame: chain the inverse steps
+            chained.append(chained[-1] @ np.linalg.inv(T))
+        metrics |= motion_correlations(world.poses[: len(chained)], np.stack(chained))
+        rows.append(metrics)
+    net.train()
+    return {key: float(np.mean([r[key] for r in rows])) for key in rows[0]}
+
+
+SHOWN = (("static_t_share", "static"), ("stride2_step_ratio", "stride2"), ("yaw_gain", "yaw gain"),
+         ("yaw_corr", "yaw corr"), ("step_corr", "step corr"))  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = probe_parser("benchmark tower-probe", __doc__, steps=3000, threads=1)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam, constant")
+    args = p.parse_args(argv)
+    tune_cpu_runtime()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = load_config("cpu", paths=args.configs, overrides=args.overrides)
+    cfg = dataclasses.replace(cfg, pose_net=dataclasses.replace(cfg.pose_net, two_stream=False))
+    train = render_worlds(TRAIN_PATHS, TRAIN_SEED, args.train_worlds, TRAIN_FRAMES)
+    val = render_worlds(VAL_PATHS, VAL_SEED, len(VAL_PATHS), VAL_FRAMES)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    net = build_pose_net(cfg)
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
+    std = component_std(train, rng)
+    pose = {k: v for k, v in to_flat_dict(cfg).items() if k.startswith("pose_net.")}
+    record = {"name": args.name, "argv": argv or sys.argv[1:], "pose_net": pose,
+              "evaluations": []}  # fmt: skip
+    started, losses = time.monotonic(), []
+    for step in range(1, args.steps + 1):
+        first, second, target = draw_pairs(train, args.batch, rng)
+        loss = ((net(first, second) - target).abs() / std).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss.detach()))
+        if step % args.eval_every == 0 or step == args.steps:
+            record_evaluation(record, evaluate(net, val), step=step, started=started,
+                              losses=losses, shown=SHOWN)  # fmt: skip
+    return 0

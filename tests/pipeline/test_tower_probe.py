@@ -1,0 +1,90 @@
+"""The supervised tower probe's targets and scoring: an oracle that compares its frames scores
+static share 0 and the true stride-2 ratio, a reader of the first image alone 1 and 1."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from models.depth_net import INPUT_MEAN, INPUT_STD
+from models.geometry import invert_transform, pose_vec_to_transform
+from pipeline.benchmarks.probe import World
+from pipeline.benchmarks.tower_probe import (
+    TRANSLATION_UNIT_M,
+    draw_pairs,
+    evaluate,
+    true_motions,
+)
+
+FRAMES = 40
+
+
+def turning_world() -> World:
+    """A camera driving forward (+z) at a varying speed and turning one way about y by a
+    varying angle; frame i's pixels
+    all hold the value i, so a test net can read which frame it was given."""
+    poses, pose = [], np.eye(4)
+    for i in range(FRAMES):
+        poses.append(pose.copy())
+        yaw, step = 0.02 + 0.01 * np.sin(i / 5.0), 0.8 + 0.3 * np.sin(i / 7.0)
+        c, s = np.cos(yaw), np.sin(yaw)
+        move = np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, step], [0, 0, 0, 1.0]])
+        pose = pose @ move  # T_world_cam of the next frame
+    frames = np.repeat(np.arange(FRAMES, dtype=np.uint8)[:, None, None, None], 16, 1)
+    frames = np.repeat(np.repeat(frames, 16, 2), 3, 3)
+    return World(frames, [], np.zeros((FRAMES, 16, 16), np.float32), np.stack(poses),
+                 np.eye(3, dtype=np.float32))  # fmt: skip
+
+
+class FrameIndexNet(nn.Module):
+    """Reads the frame indices off the images and answers from the world's true poses: the
+    true motion (``compare``) or the motion to the next frame whatever the second is."""
+
+    def __init__(self, world: World, compare: bool) -> None:
+        super().__init__()
+        self.world, self.compare = world, compare
+
+    def forward(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+        def index(x: torch.Tensor) -> np.ndarray:
+            value = x[:, 0, 0, 0] * INPUT_STD + INPUT_MEAN
+            return torch.round(value * 255).long().numpy()
+
+        i, j = index(first), index(second)
+        k = j - i if self.compare else np.ones_like(i)
+        return torch.from_numpy(true_motions(self.world, i, k))
+
+
+def test_targets_are_the_motion_from_the_first_camera_into_the_second() -> None:
+    world = turning_world()
+    vec = torch.from_numpy(true_motions(world, np.array([3, 10]), np.array([1, 2]))).double()
+    vec[:, :3] *= TRANSLATION_UNIT_M
+    poses = torch.from_numpy(world.poses)
+    for row, (t, k) in enumerate(((3, 1), (10, 2))):
+        want = invert_transform(poses[t + k][None]) @ poses[t][None]  # T_second_first
+        torch.testing.assert_close(pose_vec_to_transform(vec[row : row + 1]), want, atol=1e-6,
+                                   rtol=0)  # fmt: skip
+    assert vec[0, 2] < 0  # driving forward: the first camera's points move towards -z
+
+
+def test_mirrored_pairs_get_the_mirrored_motion() -> None:
+    world = turning_world()
+    first, _, target = draw_pairs([world], 64, np.random.default_rng(0))
+    assert first.shape == (64, 3, 16, 16) and target.shape == (64, 6)
+    # The images are constant, so a flip does not show; the yaw's sign does: the world turns
+    # one way only, so the other sign comes from the mirrored samples (about half of them).
+    unmirrored = true_motions(world, np.arange(FRAMES - 2), np.ones(FRAMES - 2, int))
+    assert (unmirrored[:, 4] > 0).all() or (unmirrored[:, 4] < 0).all()
+    share = float((np.sign(target[:, 4].numpy()) != np.sign(unmirrored[0, 4])).mean())
+    assert 0.3 < share < 0.7
+
+
+def test_a_comparing_oracle_and_a_first_image_reader_score_apart() -> None:
+    world = turning_world()
+    oracle = evaluate(FrameIndexNet(world, compare=True), [world])
+    assert oracle["static_t_share"] < 1e-6
+    assert abs(oracle["stride2_step_ratio"] - oracle["stride2_step_ratio_true"]) < 1e-6
+    assert oracle["yaw_corr"] > 0.999 and abs(oracle["yaw_gain"] - 1) < 1e-3
+    reader = evaluate(FrameIndexNet(world, compare=False), [world])
+    assert abs(reader["static_t_share"] - 1) < 1e-6
+    assert abs(reader["stride2_step_ratio"] - 1) < 1e-6
