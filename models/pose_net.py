@@ -40,6 +40,8 @@ Decisions the paper leaves open (docs/method.md f.1, f.3), each a constructor ar
   motion then shows up as which displacement matches, a product of the two frames that the
   paper's tower (convolutions and ReLUs, sums of the inputs) must first learn to build.
   ``pair_input`` applies to the stacked towers only (the paper's RGB tower, the depth tower).
+  In the supervised tower probe it did not start comparing sooner than the paper's tower
+  and costs 3x its step (docs/research-notes.md).
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ from models.pose_net import (
     CorrelationTower,
     PoseNet,
     local_correlation,
+    unit_features,
 )
 
 
@@ -73,3 +74,16 @@ def test_correlation_tower_sees_a_static_pair_differently_from_a_moving_one() ->
 def test_unknown_rgb_tower_is_refused() -> None:
     with pytest.raises(ValueError, match="rgb_tower"):
         PoseNet(rgb_tower="flownet")  # type: ignore[arg-type]
+
+
+def test_unit_features_make_the_correlation_a_coefficient() -> None:
+    """A map against itself correlates 1 at zero displacement, against its negative -1, and
+    every cost lies in [-1, 1], whatever the features' level and scale."""
+    torch.manual_seed(2)
+    a = 5.0 + 3.0 * torch.rand(2, 8, 6, 6)  # positive and offset, like post-ReLU features
+    d, centre = 1, 4  # 3 x 3 displacements, (0, 0) in the middle
+    same = local_correlation(unit_features(a), unit_features(a), d)
+    opposite = local_correlation(unit_features(a), unit_features(-a), d)
+    torch.testing.assert_close(same[:, centre], torch.ones(2, 6, 6), atol=1e-4, rtol=0)
+    torch.testing.assert_close(opposite[:, centre], -torch.ones(2, 6, 6), atol=1e-4, rtol=0)
+    assert same.abs().max() <= 1 + 1e-4
