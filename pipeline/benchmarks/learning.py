@@ -165,7 +165,8 @@ def benchmark_learning(
         results = RESULTS_JSON if write else Path(folder, RESULTS_JSON.name)
         curves = CURVES_PNG if write else Path(folder, CURVES_PNG.name)
         write_json(results, learning_json(command, code, scored, baselines))
-        plot_curves(runs, uri, curves)
+        labels = {s.run.run_id: f"{s.run.name}, seed {s.seed} ({s.run.steps})" for s in scored}
+        plot_curves(runs, uri, curves, labels)
         _log_summary(uri, table, runs, [results, curves])
     return table
 

@@ -154,9 +154,12 @@ def _history(client: Any, run_id: str, key: str) -> list[Any]:
     return sorted(client.get_metric_history(run_id, logged_name(key)), key=lambda m: m.step)
 
 
-def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
+def plot_curves(runs: list[ArmRun], uri: str, path: Path,
+                labels: dict[str, str] | None = None) -> None:  # fmt: skip
     """Validation 5-frame ATE, yaw gain, stride-2 step ratio, depth abs rel, depth variation
-    and photometric loss over training steps, one line per run."""
+    and photometric loss over training steps, one line per run, labelled by ``labels`` (run id
+    -> label; default: the arm's name and steps)."""
+    labels = labels or {}
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -176,7 +179,8 @@ def plot_curves(runs: list[ArmRun], uri: str, path: Path) -> None:
             history = _history(client, run.run_id, key)
             if history:
                 ax.plot([m.step for m in history], [m.value for m in history], marker="o",
-                        markersize=3, label=f"{run.name} ({run.steps})")  # fmt: skip
+                        markersize=3,
+                        label=labels.get(run.run_id, f"{run.name} ({run.steps})"))  # fmt: skip
         ax.set(xlabel="step", ylabel=label)
         ax.grid(alpha=0.3)
     straight = _history(client, runs[0].run_id, "val_ate5_straight") if runs else []
