@@ -98,6 +98,13 @@ def render_worlds(paths: tuple[str, ...], seed: int, count: int, frames: int) ->
     return render_worlds(paths, seed, count, frames)
 
 
+def probe_worlds(train_worlds: int) -> tuple[list[World], list[World]]:
+    """The learning benchmark's first ``train_worlds`` training worlds and its validation
+    worlds (``learning_worlds``), rendered once and cached; never its test worlds."""
+    train = render_worlds(TRAIN_PATHS, TRAIN_SEED, train_worlds, TRAIN_FRAMES)
+    return train, render_worlds(VAL_PATHS, VAL_SEED, len(VAL_PATHS), VAL_FRAMES)
+
+
 def _encode(rgb: np.ndarray) -> bytes:
     ok, data = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                             [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])  # fmt: skip
@@ -266,8 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(
         "cpu", paths=args.configs, overrides=[f"seed={args.seed}", context, *args.overrides]
     )
-    train = render_worlds(TRAIN_PATHS, TRAIN_SEED, args.train_worlds, TRAIN_FRAMES)
-    val = render_worlds(VAL_PATHS, VAL_SEED, len(VAL_PATHS), VAL_FRAMES)
+    train, val = probe_worlds(args.train_worlds)
     torch.manual_seed(cfg.seed)
     model = build_sfm_model(cfg)
     optimizer = build_optimizer(cfg, model)

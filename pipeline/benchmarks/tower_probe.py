@@ -30,15 +30,7 @@ import torch
 from models.depth_net import normalize_image
 from models.geometry import mirror_pose_vec, pose_vec_to_transform, transform_to_pose_vec
 from models.pose_net import PoseNet
-from pipeline.benchmarks.learning_worlds import (
-    TRAIN_FRAMES,
-    TRAIN_PATHS,
-    TRAIN_SEED,
-    VAL_FRAMES,
-    VAL_PATHS,
-    VAL_SEED,
-)
-from pipeline.benchmarks.probe import World, probe_parser, record_evaluation, render_worlds
+from pipeline.benchmarks.probe import World, probe_parser, probe_worlds, record_evaluation
 from pipeline.build import build_pose_net
 from pipeline.config import load_config, to_flat_dict
 from pipeline.metrics.diagnostics import (
@@ -47,6 +39,7 @@ from pipeline.metrics.diagnostics import (
     stride2_step_ratios,
 )
 from pipeline.runtime import tune_cpu_runtime
+from pipeline.trajectory import chain_relative_transforms
 
 STRIDES = (1, 2)
 MIRROR_PROBABILITY = 0.5
@@ -72,14 +65,19 @@ def images(frames: np.ndarray) -> torch.Tensor:
     return normalize_image(torch.from_numpy(frames).movedim(-1, -3).float() / 255.0)
 
 
+def draw_pair(worlds: list[World], rng: np.random.Generator) -> tuple[World, int, int]:
+    """A training pair (world, t, k): frames t and t + k, the stride k drawn from ``STRIDES``."""
+    world = worlds[rng.integers(len(worlds))]
+    k = int(rng.choice(STRIDES))
+    return world, int(rng.integers(0, len(world.frames) - k)), k
+
+
 def draw_pairs(worlds: list[World], batch: int, rng: np.random.Generator
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
     """``batch`` pairs in worlds drawn per pair: first (B, 3, H, W), second, target (B, 6)."""
     firsts, seconds, targets = [], [], []
     for _ in range(batch):
-        world = worlds[rng.integers(len(worlds))]
-        k = int(rng.choice(STRIDES))
-        t = int(rng.integers(0, len(world.frames) - k))
+        world, t, k = draw_pair(worlds, rng)
         firsts.append(world.frames[t])
         seconds.append(world.frames[t + k])
         targets.append(true_motions(world, np.array([t]), np.array([k]))[0])
@@ -95,9 +93,7 @@ def component_std(worlds: list[World], rng: np.random.Generator) -> torch.Tensor
     """(6,) standard deviation of each target component over ``STD_PAIRS`` training pairs."""
     rows = []
     for _ in range(STD_PAIRS):
-        world = worlds[rng.integers(len(worlds))]
-        k = int(rng.choice(STRIDES))
-        t = int(rng.integers(0, len(world.frames) - k))
+        world, t, k = draw_pair(worlds, rng)
         rows.append(true_motions(world, np.array([t]), np.array([k]))[0])
     return torch.from_numpy(np.stack(rows).std(axis=0)).clamp(min=1e-6)
 
@@ -123,10 +119,8 @@ def evaluate(net: PoseNet, worlds: list[World]) -> dict[str, float]:
         moving = predict(net, world, t, t + 1)
         metrics = static_pair_shares(predict(net, world, t, t), moving)
         metrics |= stride2_step_ratios(predict(net, world, t, t + 2), moving, world.poses)
-        chained = [np.eye(4)]
-        for T in moving:  # T_world_cam of the next frame: chain the inverse steps
-            chained.append(chained[-1] @ np.linalg.inv(T))
-        metrics |= motion_correlations(world.poses[: len(chained)], np.stack(chained))
+        chained = chain_relative_transforms(moving)  # (F - 1, 4, 4) T_world_cam
+        metrics |= motion_correlations(world.poses[: len(chained)], chained)
         rows.append(metrics)
     net.train()
     return {key: float(np.mean([r[key] for r in rows])) for key in rows[0]}
@@ -146,8 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     cfg = load_config("cpu", paths=args.configs, overrides=args.overrides)
     cfg = dataclasses.replace(cfg, pose_net=dataclasses.replace(cfg.pose_net, two_stream=False))
-    train = render_worlds(TRAIN_PATHS, TRAIN_SEED, args.train_worlds, TRAIN_FRAMES)
-    val = render_worlds(VAL_PATHS, VAL_SEED, len(VAL_PATHS), VAL_FRAMES)
+    train, val = probe_worlds(args.train_worlds)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     net = build_pose_net(cfg)
