@@ -325,26 +325,46 @@ def rotation_pair_error(predicted_vec: torch.Tensor, true_vec: torch.Tensor) -> 
     return (predicted_vec[:, 3:] - true_vec[:, 3:]).abs().mean()
 
 
-def average_where(errors: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
+def average_where(
+    errors: torch.Tensor, samples: torch.Tensor, valid: torch.Tensor | None = None
+) -> torch.Tensor:
     """(B, N, H, W) per-source errors with the (B,) bool ``samples`` replaced by their mean
     over the N sources in every source's place, so that the minimum over sources (and the
-    auto-mask's competition of warped against identity errors) sees only the average there."""
-    mean = errors.mean(dim=1, keepdim=True).expand_as(errors)
-    return torch.where(samples[:, None, None, None], mean, errors)
+    auto-mask's competition of warped against identity errors) sees only the average there.
+
+    ``valid``: (B, N, H, W) bool, where each source's warp lands inside its image, or None.
+    With it the mean runs over the sources that see the pixel: a source whose warp left the
+    image samples its border there (``warp_image``'s padding), an error that says nothing of
+    the motion, and under the plain mean it would be paid for on every out-of-view pixel
+    (about 29 % of a target's pixels for a source one frame ahead, 43 % two frames ahead).
+    A pixel no source sees keeps the plain mean."""
+    mean = errors.mean(dim=1, keepdim=True)  # (B, 1, H, W)
+    if valid is not None:
+        weights = valid.to(errors.dtype)
+        seen = weights.sum(dim=1, keepdim=True)
+        in_view = (errors * weights).sum(dim=1, keepdim=True) / seen.clamp(min=1)
+        mean = torch.where(seen > 0, in_view, mean)
+    return torch.where(samples[:, None, None, None], mean.expand_as(errors), errors)
 
 
 def sources_to_compare(
-    errors: torch.Tensor, *, min_over_sources: bool, average_sources: torch.Tensor | None
+    errors: torch.Tensor,
+    *,
+    min_over_sources: bool,
+    average_sources: torch.Tensor | None,
+    valid: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The (B, N', H, W) errors the per-pixel minimum runs over, from (B, N, H, W) per-source
     errors: all N (paper eq. 3); their mean alone, N' = 1 (``min_over_sources`` off,
-    monodepth2's avg_reprojection ablation); or the mean in the place of every source for
-    the (B,) bool ``average_sources`` samples (``average_where``). Warped and identity errors
-    go through the same rule, so the auto-mask compares like with like."""
+    monodepth2's avg_reprojection ablation, which averages out-of-view pixels too); or the
+    mean over the sources that see the pixel (``valid``, (B, N, H, W) bool or None) in the
+    place of every source for the (B,) bool ``average_sources`` samples (``average_where``).
+    Warped and identity errors go through the same rule, so the auto-mask compares like with
+    like (an unwarped source sees every pixel: its ``valid`` is None)."""
     if not min_over_sources:
         return errors.mean(dim=1, keepdim=True)
     if average_sources is not None:
-        return average_where(errors, average_sources)
+        return average_where(errors, average_sources, valid)
     return errors
 
 
@@ -372,6 +392,7 @@ def multiscale_loss(
     automask: bool = True,
     min_over_sources: bool = True,
     average_sources: torch.Tensor | None = None,
+    valid: list[torch.Tensor] | None = None,
     generator: torch.Generator | None = None,
 ) -> LossTerms:
     """Combine photometric and smoothness terms over all scales at full resolution.
@@ -388,6 +409,9 @@ def multiscale_loss(
         min_over_sources: per-pixel minimum over sources (paper eq. 3) or their average.
         average_sources: (B,) bool, samples that average their sources even under
             ``min_over_sources`` (``models.augment.retarget_to_first_frame``), or None.
+        valid: one (B, N, H, W) bool per scale, where each warped source projects inside its
+            image (``warp_image``); the averaged samples average over those (``average_where``).
+            None: every source counts everywhere.
         generator: RNG of the auto-mask tie-break.
 
     Returns:
@@ -409,11 +433,15 @@ def multiscale_loss(
     )  # (B, N', H, W)
     photometric_terms, smoothness_terms = [], []
     automask_fraction = target.new_ones(())
-    for scale, (warped_s, inv_depth_s) in enumerate(zip(warped, inv_depths, strict=True)):
+    valid_per_scale = valid if valid is not None else [None] * len(warped)
+    for scale, (warped_s, inv_depth_s, valid_s) in enumerate(
+        zip(warped, inv_depths, valid_per_scale, strict=True)
+    ):
         errors = compare(
             per_source_photometric_errors(
                 warped_s, target, ssim_weight=ssim_weight, target_stats=target_stats
-            )
+            ),
+            valid=valid_s,
         )  # (B, N', H, W)
         reprojection = min_reprojection(errors, identity_errors, generator=generator)
         photometric_terms.append(reprojection.loss_map.mean())

@@ -383,12 +383,14 @@ class SfMModel(nn.Module):
             warped with it.
         """
         H, W = rgb_tgt.shape[-2:]
-        inv_depths, warped = [], []
+        inv_depths, warped, valid = [], [], []
         for disp in disps:
             disp_full = F.interpolate(disp, size=(H, W), mode="bilinear", align_corners=False)
             inv_depth = self.inv_depth(disp_full)  # (B, 1, H, W)
             inv_depths.append(inv_depth)
-            warped.append(self.warp_contexts(rgb_ctx, 1.0 / inv_depth, T_ctx_tgt, K))
+            warped_s, valid_s = self.warp_contexts(rgb_ctx, 1.0 / inv_depth, T_ctx_tgt, K)
+            warped.append(warped_s)
+            valid.append(valid_s)
         loss = multiscale_loss(
             rgb_tgt,
             rgb_ctx,
@@ -399,6 +401,7 @@ class SfMModel(nn.Module):
             automask=self.objective_spec.automask,
             min_over_sources=self.objective_spec.min_over_sources,
             average_sources=average_sources,
+            valid=valid,
             generator=generator,
         )
         return loss, 1.0 / inv_depths[0], warped[0]
@@ -409,17 +412,18 @@ class SfMModel(nn.Module):
         depth_tgt: torch.Tensor,
         T_ctx_tgt: torch.Tensor,
         K: torch.Tensor,
-    ) -> torch.Tensor:
-        """Warp all N contexts (B, N, 3, H, W) into the target with one batched call."""
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Warp all N contexts (B, N, 3, H, W) into the target with one batched call; also
+        (B, N, H, W) bool, where each warp lands inside its context (``warp_image``)."""
         B, N, C, H, W = rgb_ctx.shape
-        warped, _ = warp_image(
+        warped, valid = warp_image(
             rgb_ctx.reshape(B * N, C, H, W),
             depth_tgt.repeat_interleave(N, dim=0),  # (B*N, 1, H, W), sample-major like ctx
             T_ctx_tgt.reshape(B * N, 4, 4),
             K.repeat_interleave(N, dim=0),
             padding_mode=self.objective_spec.padding_mode,
         )
-        return warped.reshape(B, N, C, H, W)
+        return warped.reshape(B, N, C, H, W), valid.reshape(B, N, H, W)
 
 
 def _per_sample(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import torch
@@ -231,6 +233,44 @@ def test_sources_to_compare_keeps_averages_or_mixes_per_sample() -> None:
     assert mixed.shape == errors.shape
     torch.testing.assert_close(mixed[0], mean[0].expand(3, 4, 5))
     torch.testing.assert_close(mixed[1], errors[1])
+
+
+def test_averaged_sources_skip_the_pixels_a_source_does_not_see() -> None:
+    # Oracle: per pixel, the mean of the errors of the sources whose warp is valid there, the
+    # plain mean where none is; samples under the minimum are untouched.
+    errors = torch.rand(2, 2, 4, 5)  # (B, N, H, W)
+    valid = torch.ones(2, 2, 4, 5, dtype=torch.bool)
+    valid[0, 1, :, :2] = False  # source 1 of sample 0 leaves its image on two columns
+    valid[0, :, 3, 4] = False  # a pixel no source sees
+    flags = torch.tensor([True, False])
+    mixed = sources_to_compare(errors, min_over_sources=True, average_sources=flags, valid=valid)
+    expected = errors[0].mean(dim=0)
+    expected[:, :2] = errors[0, 0, :, :2]
+    expected[3, 4] = errors[0, :, 3, 4].mean()
+    torch.testing.assert_close(mixed[0], expected.expand(2, 4, 5))
+    torch.testing.assert_close(mixed[1], errors[1])
+
+
+def test_multiscale_loss_averages_only_the_sources_in_view() -> None:
+    # A re-targeted sample whose far source is perfect where it sees the target and garbage
+    # where it left the image: with its valid mask the averaged loss is the near source's
+    # error there, without it the garbage is paid for.
+    target = torch.rand(1, 3, 8, 8)
+    near = target + 0.05 * torch.rand(1, 3, 8, 8)
+    far = target.clone()
+    far[..., :, :3] = torch.rand(1, 3, 8, 3)
+    warped = [torch.stack([near, far], dim=1)]
+    valid = torch.ones(1, 2, 8, 8, dtype=torch.bool)
+    valid[:, 1, :, :3] = False
+    kwargs = {"ssim_weight": 0.0, "smoothness_weight": 0.0, "automask": False,
+              "average_sources": torch.tensor([True])}  # fmt: skip
+    inv = [torch.ones(1, 1, 8, 8)]
+    loss = functools.partial(multiscale_loss, target, warped[0], warped, inv, **kwargs)
+    masked, plain = float(loss(valid=[valid]).photometric), float(loss().photometric)
+    near_error = (near - target).abs().mean(dim=1)[0]  # (H, W)
+    expected = torch.cat([near_error[:, :3], 0.5 * near_error[:, 3:]], dim=1).mean()
+    torch.testing.assert_close(masked, float(expected), rtol=1e-5, atol=0)
+    assert plain > masked + 0.05
 
 
 def test_automask_in_multiscale_loss_uses_unwarped_sources() -> None:

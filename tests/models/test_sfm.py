@@ -71,11 +71,11 @@ def clean_loss(
         model.inv_depth(F.interpolate(d, size=(H, W), mode="bilinear", align_corners=False))
         for d in out.disps
     ]
-    warped = [model.warp_contexts(ctx, 1.0 / inv, out.T_ctx_tgt, K) for inv in inv_depths]
+    warps = [model.warp_contexts(ctx, 1.0 / inv, out.T_ctx_tgt, K) for inv in inv_depths]
     return multiscale_loss(
         tgt,
         ctx,
-        warped,
+        [warped for warped, _ in warps],
         inv_depths,
         ssim_weight=model.objective_spec.ssim_weight,
         smoothness_weight=model.objective_spec.smoothness_weight,
@@ -95,7 +95,7 @@ def test_noise_patches_reach_pose_inputs_but_never_the_loss_images() -> None:
     # The loss is exactly the objective on the clean images with the predicted geometry.
     clean = clean_loss(model, out, tgt, ctx, K)
     torch.testing.assert_close(out.loss.total, clean.total)
-    torch.testing.assert_close(out.warped, model.warp_contexts(ctx, out.depth, out.T_ctx_tgt, K))
+    torch.testing.assert_close(out.warped, model.warp_contexts(ctx, out.depth, out.T_ctx_tgt, K)[0])
 
     # ... while the pose net did see patched inputs: without patches its output differs.
     model.augmentation = model.augmentation._replace(noise_patches=None)
@@ -218,7 +218,8 @@ def test_reversal_trains_on_the_sample_played_backwards_and_never_acts_in_eval()
 def test_retargeting_trains_on_the_first_frame_with_contexts_ahead_and_averaged_sources() -> None:
     """With probability 1 a training forward is the plain forward of the sample re-targeted
     onto frame t-1: contexts t and t+1 at offsets +1 and +2 (pose pairs (I_t-1, I_t) and
-    (I_t-1, I_t+1), neither inverted), the loss averaged over the two sources."""
+    (I_t-1, I_t+1), neither inverted), the loss averaged over the two sources where they see
+    the target."""
     H, W, B = 32, 48, 2
     tgt, ctx, K = torch.rand(B, 3, H, W), torch.rand(B, 2, 3, H, W), make_K(H, W, B)
     retargeting = build_sfm_model(small_config("augment.retarget_probability=1.0"))
@@ -233,9 +234,15 @@ def test_retargeting_trains_on_the_first_frame_with_contexts_ahead_and_averaged_
         out = retargeting.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
         expected = ahead.train()(ctx[:, 0], moved_ctx, K, generator=after_draw)
         torch.testing.assert_close(out.T_ctx_tgt, expected.T_ctx_tgt, rtol=0, atol=1e-6)
-        # Only the auto-mask's 1e-5 tie-break noise differs: drawn per source here, once for
-        # the averaged identity error there.
-        torch.testing.assert_close(out.loss.total, expected.loss.total, rtol=0, atol=1e-4)
+        # The objective of the re-targeted sample with its sources averaged where their warps
+        # land in view. Only the auto-mask's 1e-5 tie-break noise differs.
+        averaged, _, _ = retargeting.objective(
+            ctx[:, 0], moved_ctx, K, expected.disps, expected.T_ctx_tgt,
+            average_sources=torch.ones(B, dtype=torch.bool),
+        )  # fmt: skip
+        torch.testing.assert_close(out.loss.total, averaged.total, rtol=0, atol=1e-4)
+        # The whole-batch average (monodepth2's ablation) also pays for out-of-view pixels.
+        assert float(expected.loss.total) > float(averaged.total)
         in_eval = retargeting.eval()(tgt, ctx, K)
         plain_eval = build_sfm_model(small_config()).eval()
         plain_eval.load_state_dict(retargeting.state_dict())
