@@ -17,11 +17,14 @@ Decisions the paper leaves open (docs/method.md f.1, f.3), each a constructor ar
   fusion). ``"concat"``: the towers' last feature maps are concatenated and one shared 1x1
   conv predicts the motion (early-late fusion).
 - ``group_norm``: GroupNorm between conv and ReLU (packnet) or none (SfMLearner, default), with
-  ``group_norm_groups`` groups per layer (packnet: 16). With 16 groups the first layers of a
-  half-width tower have one channel per group: every feature map is rescaled to unit variance
-  on its own, so a channel that responds to the frames' difference loses its amplitude (the
-  size of the motion), and a static pair's near-zero difference is blown up. Fewer groups
-  normalise channels together and keep their relative amplitudes.
+  ``group_norm_groups`` groups per layer (packnet: 16). GroupNorm rescales each sample's
+  features to unit variance, group by group, at every layer, so the size of the frames'
+  difference, which is the size of the motion, survives only as a ratio to the other channels
+  of its group. With 16 groups the first layers of a half-width tower have one channel per
+  group and lose it entirely (a static pair's near-zero difference is blown up); fewer groups
+  keep the ratios. In the supervised tower probe a tower without it measured the step several
+  times sooner than with 2 groups (docs/research-notes.md); it keeps a tower's units alive
+  over long runs, which is why the ``cpu`` preset has it.
 - ``pair_input``: what the first conv of each tower sees. ``"frames"`` (default): the two
   frames stacked, ``(x1, x2)``. ``"difference"``: ``(x1, gain * (x2 - x1))``, the first frame
   and the change to the second, amplified by ``difference_gain``. It is an invertible linear
