@@ -325,6 +325,35 @@ def rotation_pair_error(predicted_vec: torch.Tensor, true_vec: torch.Tensor) -> 
     return (predicted_vec[:, 3:] - true_vec[:, 3:]).abs().mean()
 
 
+def composition_error(predicted_vec: torch.Tensor, composed_vec: torch.Tensor) -> torch.Tensor:
+    """How far the pose net's motion between two frames is from the composition of its
+    motions through a frame between them, scale-free.
+
+    Motions compose: ``T_c1_c0 = T_c1_t T_t_c0`` for any frames, so this needs no label. A net
+    that reads the step off its first image answers the pair (c0, c1), twice as far apart as
+    (c0, t), with the step of (c0, t), and it cannot meet the composition without reading
+    the second frame. The composition is detached: the term pulls the long pair's answer
+    towards the short pairs' and can never lower itself by shrinking the short ones, which
+    the photometric loss alone trains (a motion norm that could shrink collapsed the static-
+    pair term, docs/research-notes.md).
+
+    Args:
+        predicted_vec: (B, 6) pose vectors ``[tx, ty, tz, rx, ry, rz]`` of ``T_c1_c0``.
+        composed_vec: (B, 6) pose vectors of the composed ``T_c1_t T_t_c0`` (detached here).
+
+    Returns:
+        Scalar: the mean absolute translation error over the batch's mean composed
+        translation length, plus the same for the rotation.
+    """
+    composed = composed_vec.detach()
+    translation, rotation = (
+        (predicted_vec[:, dof] - composed[:, dof]).abs().sum(dim=-1).mean()
+        / (composed[:, dof].norm(dim=-1).mean() + 1e-6)
+        for dof in (slice(0, 3), slice(3, 6))
+    )
+    return translation + rotation
+
+
 def average_where(
     errors: torch.Tensor, samples: torch.Tensor, valid: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -379,6 +408,8 @@ class LossTerms(NamedTuple):
     static_pair: torch.Tensor | None = None
     # rotation-pair term before its weight (SfMModel rotation_pair_weight), or None
     rotation_pair: torch.Tensor | None = None
+    # composition term before its weight (SfMModel composition_weight), or None
+    composition: torch.Tensor | None = None
 
 
 def multiscale_loss(

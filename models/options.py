@@ -68,6 +68,9 @@ class Pressures(NamedTuple):
     paired with itself, whose truth is the identity (``models.losses.static_pair_share``).
     ``rotation_pair_weight``: each target paired with its view from the camera turned by a
     random yaw up to ``rotation_pair_max_deg`` (``models.augment.rotation_pairs``).
+    ``composition_weight``: the motion predicted between the two contexts against the
+    composition of the two predicted through the target (``models.losses.composition_error``;
+    needs two contexts in time order).
     """
 
     reversal_probability: float = 0.0
@@ -75,6 +78,7 @@ class Pressures(NamedTuple):
     static_pair_weight: float = 0.0
     rotation_pair_weight: float = 0.0
     rotation_pair_max_deg: float = 3.0
+    composition_weight: float = 0.0
 
     @property
     def rotation_pair_max_yaw(self) -> float:

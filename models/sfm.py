@@ -43,7 +43,13 @@ from models.geometry import (
     transform_to_pose_vec,
     warp_image,
 )
-from models.losses import LossTerms, multiscale_loss, rotation_pair_error, static_pair_share
+from models.losses import (
+    LossTerms,
+    composition_error,
+    multiscale_loss,
+    rotation_pair_error,
+    static_pair_share,
+)
 from models.options import Augmentation, DepthMapping, ObjectiveSpec, PoseInputs, Pressures
 from models.pose_net import PoseNet, depth_stream_input
 
@@ -111,6 +117,15 @@ class SfMModel(nn.Module):
             retargeted_offsets(self.context_offsets)  # raises for contexts all ahead
         if pressures.static_pair_weight < 0:
             raise ValueError(f"static_pair_weight must be >= 0, got {pressures.static_pair_weight}")
+        offsets = self.context_offsets
+        in_time_order = len(offsets) == 2 and offsets[0] < offsets[1]
+        if pressures.composition_weight < 0 or (
+            pressures.composition_weight > 0 and not in_time_order
+        ):
+            raise ValueError(
+                "composition_weight must be >= 0, and > 0 needs two context offsets in time "
+                f"order; got {pressures.composition_weight} and {offsets}"
+            )
         if pressures.rotation_pair_weight < 0 or not pressures.rotation_pair_max_deg > 0:
             raise ValueError(
                 f"rotation_pair_weight must be >= 0 and rotation_pair_max_deg > 0, got "
@@ -260,7 +275,7 @@ class SfMModel(nn.Module):
                 generator=generator,
             )
         net_tgt, net_ctx = self.network_inputs(rgb_tgt, rgb_ctx, generator)
-        disps, T_ctx_tgt = self.predict_geometry(net_tgt, net_ctx, generator, offsets)
+        disps, T_ctx_tgt, ctx_disps = self.predict_geometry(net_tgt, net_ctx, generator, offsets)
         # A re-targeted sample's contexts both lie ahead of its target, the far one two
         # frames away: under the per-pixel minimum the near one would win nearly everywhere
         # and the far pair's pose would get almost no gradient, least of all where it is
@@ -282,6 +297,15 @@ class SfMModel(nn.Module):
             error = self.rotation_pair_loss(net_tgt, disps[0], K, generator)
             loss = loss._replace(
                 total=loss.total + self.pressures.rotation_pair_weight * error, rotation_pair=error
+            )
+        if self.training and self.pressures.composition_weight > 0:
+            # The contexts' own pair (c0, c1), in time order for plain, reversed and
+            # re-targeted samples alike, against its two motions through the target composed.
+            predicted = self._pose_vec(net_ctx[:, 0], net_ctx[:, 1], *ctx_disps, generator)
+            composed = T_ctx_tgt[:, 1] @ invert_transform(T_ctx_tgt[:, 0])  # T_c1_c0
+            error = composition_error(predicted, transform_to_pose_vec(composed))
+            loss = loss._replace(
+                total=loss.total + self.pressures.composition_weight * error, composition=error
             )
         return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
 
@@ -325,8 +349,9 @@ class SfMModel(nn.Module):
         net_ctx: torch.Tensor,
         generator: torch.Generator | None,
         offsets: torch.Tensor | None = None,
-    ) -> tuple[list[torch.Tensor], torch.Tensor]:
-        """Both networks: target disparities per scale and (B, N, 4, 4) ``T_ctx_tgt``.
+    ) -> tuple[list[torch.Tensor], torch.Tensor, list[torch.Tensor | None]]:
+        """Both networks: target disparities per scale, (B, N, 4, 4) ``T_ctx_tgt`` and each
+        context's (B, 1, H, W) scale-0 disparity (None unless the pose net is two-stream).
 
         ``offsets``: (B, N) per-sample context offsets where they differ between samples
         (re-targeted samples); None: ``context_offsets`` for every sample. The sign of an
@@ -360,7 +385,7 @@ class SfMModel(nn.Module):
                 first_rgb, second_rgb, first_disp, second_disp, generator
             )
             transforms.append(_per_sample(after, T_second_first, invert_transform(T_second_first)))
-        return disps, torch.stack(transforms, dim=1)
+        return disps, torch.stack(transforms, dim=1), ctx_disps
 
     def objective(
         self,

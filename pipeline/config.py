@@ -81,6 +81,10 @@ class LossConfig:
     # models.losses.rotation_pair_error); 0: off.
     rotation_pair_weight: float = 0.0
     rotation_pair_max_deg: float = 3.0
+    # Weight of the composition term (models.losses.composition_error): the pose net's motion
+    # between the two contexts against its two motions through the target composed (detached),
+    # so that a pair twice as far apart must be answered with twice the step; 0: off.
+    composition_weight: float = 0.0
 
 
 @dataclass(**_FROZEN)
@@ -389,6 +393,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         problems.append("loss.static_pair_weight must be >= 0")
     if cfg.loss.rotation_pair_weight < 0 or not cfg.loss.rotation_pair_max_deg > 0:
         problems.append("loss.rotation_pair_weight must be >= 0, rotation_pair_max_deg > 0")
+    offsets = cfg.data.context_offsets
+    if cfg.loss.composition_weight < 0:
+        problems.append("loss.composition_weight must be >= 0")
+    elif cfg.loss.composition_weight > 0 and not (len(offsets) == 2 and offsets[0] < offsets[1]):
+        problems.append("loss.composition_weight needs two data.context_offsets in time order")
     if not 0.0 <= cfg.augment.retarget_probability <= 1.0:
         problems.append("augment.retarget_probability must be in [0, 1]")
     for name in ("batch_size", "epochs"):

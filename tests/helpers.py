@@ -168,6 +168,16 @@ def tiny_batch() -> dict[str, torch.Tensor]:
     }
 
 
+def twin_models(config, twin_config):
+    """Two SfM models built from two configs, the second with the first's weights: a term
+    or augmentation that one config adds shows as the only difference between them."""
+    from pipeline.build import build_sfm_model
+
+    model, twin = build_sfm_model(config), build_sfm_model(twin_config)
+    twin.load_state_dict(model.state_dict())
+    return model, twin
+
+
 TINY_MODEL = [
     "data.height=32",
     "data.width=48",

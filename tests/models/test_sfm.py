@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 import torch.nn.functional as F
-from helpers import make_K, wall_and_ground_triplet
+from helpers import make_K, twin_models, wall_and_ground_triplet
 
 from models.geometry import invert_transform, mirror_pose_vec, transform_to_pose_vec
 from models.losses import LossTerms, multiscale_loss
@@ -281,9 +281,7 @@ def test_static_pair_term_adds_the_weighted_share_of_each_target_paired_with_its
     everything else, so the rest of the forward is untouched; eval: nothing added."""
     H, W, B = 32, 48, 2
     tgt, ctx, K = torch.rand(B, 3, H, W), torch.rand(B, 2, 3, H, W), make_K(H, W, B)
-    weighted = build_sfm_model(small_config("loss.static_pair_weight=0.5"))
-    plain = build_sfm_model(small_config())
-    plain.load_state_dict(weighted.state_dict())
+    weighted, plain = twin_models(small_config("loss.static_pair_weight=0.5"), small_config())
     with torch.no_grad():
         out = weighted.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
         expected = plain.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
@@ -307,9 +305,9 @@ def test_rotation_pair_term_scores_the_turn_of_each_target_and_its_turned_view(
     H, W, B = 32, 48, 2
     tgt, ctx, K = torch.rand(B, 3, H, W), torch.rand(B, 2, 3, H, W), make_K(H, W, B)
     stream = f"pose_net.two_stream={str(two_stream).lower()}"
-    weighted = build_sfm_model(small_config("loss.rotation_pair_weight=2.0", stream))
-    plain = build_sfm_model(small_config(stream))
-    plain.load_state_dict(weighted.state_dict())
+    weighted, plain = twin_models(
+        small_config("loss.rotation_pair_weight=2.0", stream), small_config(stream)
+    )
     with torch.no_grad():
         out = weighted.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
         expected = plain.train()(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
