@@ -3,7 +3,7 @@ measure the motion between its two frames, and how soon?
 
     python jobs/benchmark.py tower-probe --name NAME [--steps 3000] [--set pose_net.KEY=VALUE ...]
         [--config FILE.toml] [--batch 8] [--lr 1e-3] [--train-worlds 48] [--eval-every 500]
-        [--seed 1] [--threads 1]
+        [--seed 1] [--threads 1] [--static-fraction 0]
 
 The self-supervised probe (``python jobs/benchmark.py probe``) needs about an hour for 2000
 steps and mixes the question with the depth net's own learning. This one trains the RGB tower
@@ -16,6 +16,8 @@ how fast a tower can learn to compare, not what self-supervision reaches. Every
 ``--eval-every`` steps it scores on the validation worlds (``learning_worlds``; the test
 worlds are never touched): static share (truth 0), stride-2 ratio (truth about 2), yaw gain
 and correlation, step-length correlation. The record goes to ``data/probe/NAME.json``.
+``--static-fraction F``: that share of the training pairs is a frame with itself, whose truth
+is the identity (the standard deviations stay those of the moving pairs).
 """
 
 from __future__ import annotations
@@ -65,19 +67,25 @@ def images(frames: np.ndarray) -> torch.Tensor:
     return normalize_image(torch.from_numpy(frames).movedim(-1, -3).float() / 255.0)
 
 
-def draw_pair(worlds: list[World], rng: np.random.Generator) -> tuple[World, int, int]:
-    """A training pair (world, t, k): frames t and t + k, the stride k drawn from ``STRIDES``."""
+def draw_pair(worlds: list[World], rng: np.random.Generator, static_fraction: float = 0.0
+              ) -> tuple[World, int, int]:  # fmt: skip
+    """A training pair (world, t, k): frames t and t + k, the stride k drawn from ``STRIDES``,
+    or 0 (a static pair) with probability ``static_fraction``."""
     world = worlds[rng.integers(len(worlds))]
     k = int(rng.choice(STRIDES))
-    return world, int(rng.integers(0, len(world.frames) - k)), k
+    t = int(rng.integers(0, len(world.frames) - k))
+    if static_fraction > 0 and rng.random() < static_fraction:
+        k = 0
+    return world, t, k
 
 
-def draw_pairs(worlds: list[World], batch: int, rng: np.random.Generator
+def draw_pairs(worlds: list[World], batch: int, rng: np.random.Generator,
+               static_fraction: float = 0.0
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
     """``batch`` pairs in worlds drawn per pair: first (B, 3, H, W), second, target (B, 6)."""
     firsts, seconds, targets = [], [], []
     for _ in range(batch):
-        world, t, k = draw_pair(worlds, rng)
+        world, t, k = draw_pair(worlds, rng, static_fraction)
         firsts.append(world.frames[t])
         seconds.append(world.frames[t + k])
         targets.append(true_motions(world, np.array([t]), np.array([k]))[0])
@@ -134,7 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     p = probe_parser("benchmark tower-probe", __doc__, steps=3000, threads=1)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-3, help="Adam, constant")
+    p.add_argument("--static-fraction", type=float, default=0.0,
+                   help="share of training pairs that are a frame with itself")  # fmt: skip
     args = p.parse_args(argv)
+    if not 0.0 <= args.static_fraction < 1.0:
+        p.error(f"--static-fraction must be in [0, 1), got {args.static_fraction}")
     tune_cpu_runtime()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -151,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
               "evaluations": []}  # fmt: skip
     started, losses = time.monotonic(), []
     for step in range(1, args.steps + 1):
-        first, second, target = draw_pairs(train, args.batch, rng)
+        first, second, target = draw_pairs(train, args.batch, rng, args.static_fraction)
         loss = ((net(first, second) - target).abs() / std).mean()
         optimizer.zero_grad()
         loss.backward()
