@@ -293,67 +293,6 @@ def edge_aware_smoothness(inv_depth: torch.Tensor, image: torch.Tensor) -> torch
     return (grad_d_x * torch.exp(-grad_i_x)).mean() + (grad_d_y * torch.exp(-grad_i_y)).mean()
 
 
-def static_pair_share(static_vec: torch.Tensor, moving_vec: torch.Tensor) -> torch.Tensor:
-    """How much motion a pose net predicts for frames paired with themselves, scale-free.
-
-    The true motion of a frame paired with itself is the identity whatever the frame shows,
-    so this needs no label: the batch's mean translation (and rotation) length of the static
-    pairs over that of the true pairs, the latter detached, so the term cannot be lowered by
-    shrinking every motion (and with it the monocular scale) instead of comparing the frames.
-
-    Args:
-        static_vec: (B, 6) pose vectors ``[tx, ty, tz, rx, ry, rz]`` of the pairs (I, I).
-        moving_vec: (M, 6) pose vectors of true pairs of the same batch.
-
-    Returns:
-        Scalar: translation share plus rotation share (0 for a net that answers the identity;
-        about 2 for one that answers a static pair like a moving one).
-    """
-    moving = moving_vec.detach()
-    shares = [
-        static_vec[:, dof].norm(dim=-1).mean() / (moving[:, dof].norm(dim=-1).mean() + 1e-6)
-        for dof in (slice(0, 3), slice(3, 6))
-    ]
-    return shares[0] + shares[1]
-
-
-def rotation_pair_error(predicted_vec: torch.Tensor, true_vec: torch.Tensor) -> torch.Tensor:
-    """Mean absolute error (radians) of the rotation part of (B, 6) pose vectors
-    ``[tx, ty, tz, rx, ry, rz]``: the turn of a ``models.augment.rotation_pairs`` pair is
-    known by construction; its translation (none) is left alone, so the term cannot pull the
-    step length, and with it the depth scale, anywhere."""
-    return (predicted_vec[:, 3:] - true_vec[:, 3:]).abs().mean()
-
-
-def composition_error(predicted_vec: torch.Tensor, composed_vec: torch.Tensor) -> torch.Tensor:
-    """How far the pose net's motion between two frames is from the composition of its
-    motions through a frame between them, scale-free.
-
-    Motions compose: ``T_c1_c0 = T_c1_t T_t_c0`` for any frames, so this needs no label. A net
-    that reads the step off its first image answers the pair (c0, c1), twice as far apart as
-    (c0, t), with the step of (c0, t), and it cannot meet the composition without reading
-    the second frame. The composition is detached: the term pulls the long pair's answer
-    towards the short pairs' and can never lower itself by shrinking the short ones, which
-    the photometric loss alone trains (a motion norm that could shrink collapsed the static-
-    pair term, docs/research-notes.md).
-
-    Args:
-        predicted_vec: (B, 6) pose vectors ``[tx, ty, tz, rx, ry, rz]`` of ``T_c1_c0``.
-        composed_vec: (B, 6) pose vectors of the composed ``T_c1_t T_t_c0`` (detached here).
-
-    Returns:
-        Scalar: the mean absolute translation error over the batch's mean composed
-        translation length, plus the same for the rotation.
-    """
-    composed = composed_vec.detach()
-    translation, rotation = (
-        (predicted_vec[:, dof] - composed[:, dof]).abs().sum(dim=-1).mean()
-        / (composed[:, dof].norm(dim=-1).mean() + 1e-6)
-        for dof in (slice(0, 3), slice(3, 6))
-    )
-    return translation + rotation
-
-
 def average_where(
     errors: torch.Tensor, samples: torch.Tensor, valid: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -410,6 +349,8 @@ class LossTerms(NamedTuple):
     rotation_pair: torch.Tensor | None = None
     # composition term before its weight (SfMModel composition_weight), or None
     composition: torch.Tensor | None = None
+    # static-view term before its weight (SfMModel static_view_weight), or None
+    static_view: torch.Tensor | None = None
 
 
 def multiscale_loss(

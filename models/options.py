@@ -65,12 +65,14 @@ class Pressures(NamedTuple):
     needs symmetric context offsets). ``retarget_probability``: make a sample's earliest frame
     its target (``models.augment.retarget_to_first_frame``: contexts one and two frames ahead,
     the loss averaged over them). ``static_pair_weight``: the motion predicted for a target
-    paired with itself, whose truth is the identity (``models.losses.static_pair_share``).
+    paired with itself, whose truth is the identity (``models.pair_terms.static_pair_share``).
     ``rotation_pair_weight``: each target paired with its view from the camera turned by a
     random yaw up to ``rotation_pair_max_deg`` (``models.augment.rotation_pairs``).
     ``composition_weight``: the motion predicted between the two contexts against the
-    composition of the two predicted through the target (``models.losses.composition_error``;
-    needs two contexts in time order).
+    composition of the two predicted through the target (``models.pair_terms.composition_error``;
+    needs two contexts in time order). ``static_view_weight``: the target warped onto itself
+    with its depth and the motion predicted for it paired with itself, scored photometrically
+    (``models.pair_terms.static_view_error``).
     """
 
     reversal_probability: float = 0.0
@@ -79,6 +81,7 @@ class Pressures(NamedTuple):
     rotation_pair_weight: float = 0.0
     rotation_pair_max_deg: float = 3.0
     composition_weight: float = 0.0
+    static_view_weight: float = 0.0
 
     @property
     def rotation_pair_max_yaw(self) -> float:

@@ -43,14 +43,14 @@ from models.geometry import (
     transform_to_pose_vec,
     warp_image,
 )
-from models.losses import (
-    LossTerms,
+from models.losses import LossTerms, multiscale_loss
+from models.options import Augmentation, DepthMapping, ObjectiveSpec, PoseInputs, Pressures
+from models.pair_terms import (
     composition_error,
-    multiscale_loss,
     rotation_pair_error,
     static_pair_share,
+    static_view_error,
 )
-from models.options import Augmentation, DepthMapping, ObjectiveSpec, PoseInputs, Pressures
 from models.pose_net import PoseNet, depth_stream_input
 
 
@@ -115,8 +115,9 @@ class SfMModel(nn.Module):
             reversal_permutation(self.context_offsets)  # raises for one-sided offsets
         if pressures.retarget_probability > 0:
             retargeted_offsets(self.context_offsets)  # raises for contexts all ahead
-        if pressures.static_pair_weight < 0:
-            raise ValueError(f"static_pair_weight must be >= 0, got {pressures.static_pair_weight}")
+        for name in ("static_pair_weight", "static_view_weight"):
+            if getattr(pressures, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(pressures, name)}")
         offsets = self.context_offsets
         in_time_order = len(offsets) == 2 and offsets[0] < offsets[1]
         if pressures.composition_weight < 0 or (
@@ -293,6 +294,11 @@ class SfMModel(nn.Module):
             loss = loss._replace(
                 total=loss.total + self.pressures.static_pair_weight * static, static_pair=static
             )
+        if self.training and self.pressures.static_view_weight > 0:
+            error = self.static_view_loss(rgb_tgt, net_tgt, disps[0], K, generator)
+            loss = loss._replace(
+                total=loss.total + self.pressures.static_view_weight * error, static_view=error
+            )
         if self.training and self.pressures.rotation_pair_weight > 0:
             error = self.rotation_pair_loss(net_tgt, disps[0], K, generator)
             loss = loss._replace(
@@ -308,6 +314,26 @@ class SfMModel(nn.Module):
                 total=loss.total + self.pressures.composition_weight * error, composition=error
             )
         return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
+
+    def static_view_loss(
+        self,
+        rgb: torch.Tensor,
+        net_rgb: torch.Tensor,
+        disp: torch.Tensor,
+        K: torch.Tensor,
+        generator: torch.Generator | None,
+    ) -> torch.Tensor:
+        """``static_view_error``: the clean targets ``rgb`` (B, 3, H, W) warped onto themselves
+        with their scale-0 ``disp`` (B, 1, H, W) and the motion the pose net predicts for
+        ``net_rgb`` (its inputs) paired with itself (noise patches drawn as for any pair).
+        The depth is not detached: the term is then unchanged by the monocular scale, and its
+        gradient cannot drift it (docs/method.md a.7)."""
+        T_static = pose_vec_to_transform(self._pose_vec(net_rgb, net_rgb, disp, disp, generator))
+        warped, valid = warp_image(
+            rgb, 1.0 / self.inv_depth(disp), T_static, K,
+            padding_mode=self.objective_spec.padding_mode,
+        )  # fmt: skip
+        return static_view_error(warped, rgb, valid, ssim_weight=self.objective_spec.ssim_weight)
 
     def rotation_pair_loss(
         self,

@@ -71,20 +71,24 @@ class LossConfig:
     automask: bool = True  # identity-reprojection auto-mask (paper eq. 2)
     min_over_sources: bool = True  # per-pixel minimum over sources (paper eq. 3)
     padding_mode: Literal["border", "zeros"] = "border"  # warp padding (monodepth2: border)
-    # Weight of the static-pair term (models.losses.static_pair_share): the motion predicted
+    # Weight of the static-pair term (models.pair_terms.static_pair_share): the motion predicted
     # for a target paired with itself, whose truth is the identity, so that the pose net
     # cannot answer from the first image alone; 0: off.
     static_pair_weight: float = 0.0
     # Weight of the rotation-pair term: each target paired with its view from the camera
     # turned by a random yaw up to rotation_pair_max_deg (a homography: exact at any depth),
     # the predicted turn against the drawn one (models.augment.rotation_pairs,
-    # models.losses.rotation_pair_error); 0: off.
+    # models.pair_terms.rotation_pair_error); 0: off.
     rotation_pair_weight: float = 0.0
     rotation_pair_max_deg: float = 3.0
-    # Weight of the composition term (models.losses.composition_error): the pose net's motion
+    # Weight of the composition term (models.pair_terms.composition_error): the pose net's motion
     # between the two contexts against its two motions through the target composed (detached),
     # so that a pair twice as far apart must be answered with twice the step; 0: off.
     composition_weight: float = 0.0
+    # Weight of the static-view term (models.pair_terms.static_view_error): each target warped
+    # onto itself with its depth and the motion predicted for it paired with itself, scored by
+    # the photometric error without the auto-mask (the truth, the identity, scores 0); 0: off.
+    static_view_weight: float = 0.0
 
 
 @dataclass(**_FROZEN)
@@ -389,8 +393,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         problems.append("augment.mirror_probability must be in [0, 1]")
     if not 0.0 <= cfg.augment.reversal_probability <= 1.0:
         problems.append("augment.reversal_probability must be in [0, 1]")
-    if cfg.loss.static_pair_weight < 0:
-        problems.append("loss.static_pair_weight must be >= 0")
+    for name in ("static_pair_weight", "static_view_weight"):
+        if getattr(cfg.loss, name) < 0:
+            problems.append(f"loss.{name} must be >= 0")
     if cfg.loss.rotation_pair_weight < 0 or not cfg.loss.rotation_pair_max_deg > 0:
         problems.append("loss.rotation_pair_weight must be >= 0, rotation_pair_max_deg > 0")
     offsets = cfg.data.context_offsets

@@ -178,6 +178,17 @@ def twin_models(config, twin_config):
     return model, twin
 
 
+def quiet_config(*overrides: str):
+    """The cpu preset at quarter width without any random augmentation of the pose inputs,
+    so a training forward can be recomputed."""
+    from pipeline.config import load_config
+
+    return load_config("cpu", overrides=[
+        "depth_net.width_mult=0.25", "pose_net.width_mult=0.25", "augment.mirror_probability=0",
+        "augment.noise_patches.enabled=false", "augment.color_jitter.enabled=false", *overrides,
+    ])  # fmt: skip
+
+
 TINY_MODEL = [
     "data.height=32",
     "data.width=48",

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
-from helpers import tiny_batch, twin_models
+from helpers import quiet_config, tiny_batch, twin_models
 
 from models.geometry import invert_transform, transform_to_pose_vec
-from models.losses import composition_error
+from models.pair_terms import composition_error
 from pipeline.config import load_config
 
 
@@ -34,22 +34,6 @@ def test_composition_error_never_moves_the_composed_motion() -> None:
     composition_error(predicted, composed).backward()
     assert composed.grad is None
     assert predicted.grad is not None and predicted.grad.abs().sum() > 0
-
-
-def quiet_config(*overrides: str):
-    """The cpu preset at quarter width without any random augmentation of the pose inputs,
-    so a training forward can be recomputed."""
-    return load_config(
-        "cpu",
-        overrides=[
-            "depth_net.width_mult=0.25",
-            "pose_net.width_mult=0.25",
-            "augment.mirror_probability=0",
-            "augment.noise_patches.enabled=false",
-            "augment.color_jitter.enabled=false",
-            *overrides,
-        ],
-    )
 
 
 @pytest.mark.parametrize("two_stream", [True, False])

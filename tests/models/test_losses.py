@@ -21,11 +21,9 @@ from models.losses import (
     multiscale_loss,
     per_source_photometric_errors,
     photometric_error,
-    rotation_pair_error,
     sources_to_compare,
     ssim,
     ssim_dissimilarity,
-    static_pair_share,
 )
 
 
@@ -326,30 +324,3 @@ def test_fused_ssim_gradient_matches_autograd_through_the_formula() -> None:
     # With a differentiable target the plain path is taken and gradients reach it too.
     target_var = target.clone().requires_grad_()
     assert torch.autograd.gradcheck(lambda x, y: ssim_dissimilarity(x, y), (x, target_var))
-
-
-def test_static_pair_share_is_scale_free_and_pushes_only_the_static_pairs() -> None:
-    generator = torch.Generator().manual_seed(0)
-    moving = torch.randn(8, 6, generator=generator)
-    # A net that answers a frame paired with itself like a true pair scores 2 (translation
-    # and rotation shares of 1); one that answers the identity scores 0.
-    torch.testing.assert_close(static_pair_share(moving, moving), torch.tensor(2.0))
-    assert float(static_pair_share(torch.zeros(8, 6), moving)) == 0.0
-    half = moving.clone()
-    half[:, :3] *= 0.5
-    torch.testing.assert_close(static_pair_share(half, moving), torch.tensor(1.5))
-    # Scaling every motion alike (the free monocular scale) does not lower it ...
-    torch.testing.assert_close(static_pair_share(3 * half, 3 * moving), torch.tensor(1.5))
-    # ... and its gradient reaches the static pairs only.
-    static, true = moving.clone().requires_grad_(True), moving.clone().requires_grad_(True)
-    static_pair_share(static, true).backward()
-    assert static.grad is not None and static.grad.abs().sum() > 0 and true.grad is None
-
-
-def test_rotation_pair_error_scores_the_rotation_only() -> None:
-    true = torch.tensor([[0.0, 0, 0, 0, 0.02, 0], [0.0, 0, 0, 0, -0.01, 0]])
-    predicted = true.clone()
-    predicted[:, :3] = torch.tensor([0.3, -0.1, 0.5])  # any step: not scored
-    assert float(rotation_pair_error(predicted, true)) == 0.0
-    predicted[0, 4] += 0.06
-    torch.testing.assert_close(rotation_pair_error(predicted, true), torch.tensor(0.01))
