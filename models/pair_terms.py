@@ -88,12 +88,14 @@ def static_view_error(
     Args:
         warped: (B, 3, H, W) the target warped with its own depth and the static pair's motion.
         target: (B, 3, H, W) in [0, 1].
-        valid: (B, H, W) bool, where the warp lands inside the image (``warp_image``).
+        valid: (B, 1, H, W) bool, where the warp lands inside the image (``warp_image``).
         ssim_weight: alpha of ``photometric_error``.
 
     Returns:
         Scalar: the mean error over the valid pixels.
     """
-    error = photometric_error(warped, target, ssim_weight=ssim_weight)[:, 0]  # (B, H, W)
+    error = photometric_error(warped, target, ssim_weight=ssim_weight)  # (B, 1, H, W)
+    if valid.shape != error.shape:  # a (B, H, W) mask would broadcast to (B, B, H, W)
+        raise ValueError(f"valid must be {tuple(error.shape)}, got {tuple(valid.shape)}")
     weight = valid.to(error.dtype)
     return (error * weight).sum() / weight.sum().clamp(min=1.0)

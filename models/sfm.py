@@ -326,8 +326,9 @@ class SfMModel(nn.Module):
         """``static_view_error``: the clean targets ``rgb`` (B, 3, H, W) warped onto themselves
         with their scale-0 ``disp`` (B, 1, H, W) and the motion the pose net predicts for
         ``net_rgb`` (its inputs) paired with itself (noise patches drawn as for any pair).
-        The depth is not detached: the term is then unchanged by the monocular scale, and its
-        gradient cannot drift it (docs/method.md a.7)."""
+        The depth is not detached: the term is unchanged when every step and the depth are
+        scaled together, so its gradient has no part along that free scale; on the pose net
+        alone it would pull the scale down (docs/method.md a.7)."""
         T_static = pose_vec_to_transform(self._pose_vec(net_rgb, net_rgb, disp, disp, generator))
         warped, valid = warp_image(
             rgb, 1.0 / self.inv_depth(disp), T_static, K,

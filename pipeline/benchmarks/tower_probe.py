@@ -17,7 +17,8 @@ how fast a tower can learn to compare, not what self-supervision reaches. Every
 worlds are never touched): static share (truth 0), stride-2 ratio (truth about 2), yaw gain
 and correlation, step-length correlation. The record goes to ``data/probe/NAME.json``.
 ``--static-fraction F``: that share of the training pairs is a frame with itself, whose truth
-is the identity (the standard deviations stay those of the moving pairs).
+is the identity (the standard deviations stay those of the moving pairs); the static share
+then scores what the probe trains, and the stride-2 ratio is the evidence of comparison.
 """
 
 from __future__ import annotations

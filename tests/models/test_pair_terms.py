@@ -67,14 +67,20 @@ def test_static_view_error_is_zero_at_the_identity_grows_with_the_motion_and_is_
     assert float(static_view([0.0, 0.0, 0.0, 0.0, 0.01, 0.0], 10.0)) > 0  # a turn alone
 
 
-def test_static_view_error_averages_the_valid_pixels_only() -> None:
-    image = to_tensor(smooth_texture(32, 32, seed=1))
-    shifted = image.roll(3, dims=-1)
-    valid = torch.zeros(1, 32, 32, dtype=torch.bool)
-    valid[..., :16] = True
-    error = photometric_error(shifted, image, ssim_weight=0.85)[:, 0]
-    expected = error[valid].mean()
-    torch.testing.assert_close(static_view_error(shifted, image, valid, ssim_weight=0.85), expected)
+def test_static_view_error_averages_each_samples_valid_pixels_only() -> None:
+    images = torch.cat([to_tensor(smooth_texture(32, 32, seed=seed)) for seed in (1, 2)])
+    shifted = images.roll(3, dims=-1)
+    valid = torch.zeros(2, 1, 32, 32, dtype=torch.bool)
+    valid[0, :, :, :16] = True  # different masks per sample: no sample's mask may touch another
+    valid[1, :, 8:, :] = True
+    errors = photometric_error(shifted, images, ssim_weight=0.85)  # (2, 1, 32, 32)
+    # Oracle: one mean over the union of the samples' own valid pixels, by hand.
+    total = errors[0, 0, :, :16].sum() + errors[1, 0, 8:, :].sum()
+    expected = total / (32 * 16 + 24 * 32)
+    error = static_view_error(shifted, images, valid, ssim_weight=0.85)
+    torch.testing.assert_close(error, expected, rtol=1e-6, atol=0)
+    with pytest.raises(ValueError, match=r"valid must be \(2, 1, 32, 32\)"):
+        static_view_error(shifted, images, valid[:, 0], ssim_weight=0.85)
 
 
 def test_static_view_term_warps_each_target_with_its_answer_for_itself() -> None:
