@@ -53,9 +53,10 @@ class WorldSet:
 
 
 def world_config(paths: tuple[str, ...], seed: int, count: int, frames: int, start: int = 0,
-                 size: int = SIZE) -> SynthConfig:  # fmt: skip
-    """The generator's settings for ``count`` worlds along KITTI ``paths`` (cycled)."""
-    return SynthConfig(num_sequences=count, num_frames=frames, width=size, height=size,
+                 width: int = SIZE, height: int = SIZE) -> SynthConfig:  # fmt: skip
+    """The generator's settings for ``count`` worlds along KITTI ``paths`` (cycled), rendered
+    at ``width`` x ``height`` with KITTI's horizontal field of view."""
+    return SynthConfig(num_sequences=count, num_frames=frames, width=width, height=height,
                        seed=seed, path="kitti", kitti_sequences=paths,
                        kitti_start=start)  # fmt: skip
 

@@ -16,6 +16,10 @@ ATE and drift against the constant straight-ahead step, depth abs rel. Test worl
 touched here. The validation worlds are those of the learning benchmark
 (``learning_worlds``: paths 03, 04, 07), rendered in memory the same way.
 
+The worlds are rendered at the network input, ``data.width`` x ``data.height``, with KITTI's
+horizontal field of view: ``--set data.width=256 --set data.height=64`` probes an input as wide
+as KITTI's (twice the pixels per degree) at the pixel count of the ``cpu`` preset's 128x128.
+
 ``--stride mix`` draws, per sample, a context stride k of 1 or 2 frames ((t-k, t, t+k)), so
 that the first image of a pose pair no longer fixes the step (what the shards give is k = 1).
 
@@ -73,10 +77,13 @@ class World:
     K: np.ndarray  # (3, 3)
 
 
-def render_worlds(paths: tuple[str, ...], seed: int, count: int, frames: int) -> list[World]:
-    """``count`` worlds along KITTI ``paths`` (cycled), cached as one npz per set."""
-    cache = OUT / f"worlds-{'-'.join(paths)}-s{seed}-n{count}-f{frames}-{SIZE}.npz"
-    config = world_config(paths, seed, count, frames)
+def render_worlds(paths: tuple[str, ...], seed: int, count: int, frames: int,
+                  width: int = SIZE, height: int = SIZE) -> list[World]:  # fmt: skip
+    """``count`` worlds along KITTI ``paths`` (cycled) at ``width`` x ``height``, cached as
+    one npz per set."""
+    size = f"{width}" if width == height else f"{width}x{height}"  # square: the old names
+    cache = OUT / f"worlds-{'-'.join(paths)}-s{seed}-n{count}-f{frames}-{size}.npz"
+    config = world_config(paths, seed, count, frames, width=width, height=height)
     if cache.is_file():
         data = np.load(cache)
         return [_world(data[f"jpeg{i}"], data[f"depth{i}"], data[f"poses{i}"], data["K"])
@@ -95,14 +102,17 @@ def render_worlds(paths: tuple[str, ...], seed: int, count: int, frames: int) ->
         print(f"  rendered world {i + 1}/{count}", file=sys.stderr, flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     np.savez(cache, **arrays)
-    return render_worlds(paths, seed, count, frames)
+    return render_worlds(paths, seed, count, frames, width, height)
 
 
-def probe_worlds(train_worlds: int) -> tuple[list[World], list[World]]:
+def probe_worlds(train_worlds: int, width: int = SIZE, height: int = SIZE
+                 ) -> tuple[list[World], list[World]]:  # fmt: skip
     """The learning benchmark's first ``train_worlds`` training worlds and its validation
-    worlds (``learning_worlds``), rendered once and cached; never its test worlds."""
-    train = render_worlds(TRAIN_PATHS, TRAIN_SEED, train_worlds, TRAIN_FRAMES)
-    return train, render_worlds(VAL_PATHS, VAL_SEED, len(VAL_PATHS), VAL_FRAMES)
+    worlds (``learning_worlds``) at ``width`` x ``height`` (the network input, so that a
+    probe of another input shape sees the same field of view with other pixels), rendered
+    once and cached; never its test worlds."""
+    train = render_worlds(TRAIN_PATHS, TRAIN_SEED, train_worlds, TRAIN_FRAMES, width, height)
+    return train, render_worlds(VAL_PATHS, VAL_SEED, len(VAL_PATHS), VAL_FRAMES, width, height)
 
 
 def _encode(rgb: np.ndarray) -> bytes:
@@ -273,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(
         "cpu", paths=args.configs, overrides=[f"seed={args.seed}", context, *args.overrides]
     )
-    train, val = probe_worlds(args.train_worlds)
+    train, val = probe_worlds(args.train_worlds, cfg.data.width, cfg.data.height)
     torch.manual_seed(cfg.seed)
     model = build_sfm_model(cfg)
     optimizer = build_optimizer(cfg, model)

@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     cfg = load_config("cpu", paths=args.configs, overrides=args.overrides)
     cfg = dataclasses.replace(cfg, pose_net=dataclasses.replace(cfg.pose_net, two_stream=False))
-    train, val = probe_worlds(args.train_worlds)
+    train, val = probe_worlds(args.train_worlds, cfg.data.width, cfg.data.height)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     net = build_pose_net(cfg)

@@ -24,6 +24,7 @@ from pipeline.benchmarks.learning_report import (
 )
 from pipeline.benchmarks.learning_runs import ArmRun, config_mismatches, lr_schedule_text
 from pipeline.benchmarks.learning_scores import METRICS, pooled, ratios
+from pipeline.benchmarks.learning_worlds import world_config
 from pipeline.config import load_config, to_flat_dict
 from pipeline.metric_names import logged_metrics
 
@@ -181,3 +182,15 @@ def test_learning_json_has_every_arm_world_and_baseline() -> None:
     assert main["test_worlds"]["a"]["yaw_gain"] is None  # null where it does not apply
     assert not data["arms"][1]["main"]
     assert math.isclose(main["test"]["ate5"], 0.04)
+
+
+def test_a_wider_world_keeps_the_field_of_view_with_more_pixels_per_degree() -> None:
+    square = world_config(("09",), 1, 1, 10).camera
+    wide = world_config(("09",), 1, 1, 10, width=256, height=64).camera
+    assert (wide.width, wide.height) == (256, 64)
+
+    def horizontal_fov(camera) -> float:
+        return 2 * math.atan(camera.width / 2 / camera.fx)
+
+    assert horizontal_fov(wide) == pytest.approx(horizontal_fov(square))
+    assert wide.fx / square.fx == pytest.approx(2.0)  # pixels per degree at the centre
