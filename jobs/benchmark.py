@@ -9,6 +9,7 @@
     python jobs/benchmark.py learning [--steps N] [--seeds 1,2] [--arm-steps N] ...
     python jobs/benchmark.py probe --name NAME --steps N [--set KEY=VALUE] ...   (no section)
     python jobs/benchmark.py tower-probe --name NAME [--set pose_net.KEY=VALUE] ... (no section)
+    python jobs/benchmark.py objective-scan --name NAME [--checkpoint DIR] ...      (no section)
 
 Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
 markers), so re-running one benchmark never loses another's numbers. Numbers that are
@@ -53,6 +54,10 @@ def main(argv: list[str] | None = None) -> int:
         from pipeline.benchmarks.tower_probe import main as tower_probe
 
         return tower_probe(argv[1:])
+    if argv[:1] == ["objective-scan"]:  # the loss around the true motion: no section either
+        from pipeline.benchmarks.objective_scan import main as objective_scan
+
+        return objective_scan(argv[1:])
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
