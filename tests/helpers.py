@@ -178,6 +178,18 @@ def twin_models(config, twin_config):
     return model, twin
 
 
+def training_twins(config, twin_config, sample: dict[str, torch.Tensor]):
+    """The training forward of ``twin_models(config, twin_config)`` on ``sample``, the twin's
+    without gradients, with the same augmentation draws: (model, its output, twin's output)."""
+    model, twin = twin_models(config, twin_config)
+    model.train(), twin.train()
+    tgt, ctx, K = sample["rgb_tgt"], sample["rgb_ctx"], sample["K"]
+    out = model(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        expected = twin(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+    return model, out, expected
+
+
 def quiet_config(*overrides: str):
     """The cpu preset at quarter width without any random augmentation of the pose inputs,
     so a training forward can be recomputed."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from helpers import quiet_config, tiny_batch, twin_models
+from helpers import quiet_config, tiny_batch, training_twins
 
 from models.geometry import invert_transform, transform_to_pose_vec
 from models.pair_terms import composition_error
@@ -44,13 +44,9 @@ def test_composition_term_scores_the_contexts_pair_against_its_composed_motion(
     tgt, ctx, K = sample["rgb_tgt"], sample["rgb_ctx"], sample["K"]
     B, _, _, H, W = ctx.shape
     stream = f"pose_net.two_stream={str(two_stream).lower()}"
-    weighted, plain = twin_models(
-        quiet_config("loss.composition_weight=2.0", stream), quiet_config(stream)
+    weighted, out, expected = training_twins(
+        quiet_config("loss.composition_weight=2.0", stream), quiet_config(stream), sample
     )
-    weighted.train(), plain.train()
-    out = weighted(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
-    with torch.no_grad():
-        expected = plain(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
     error = out.loss.composition
     assert error is not None and float(error.detach()) > 0 and expected.loss.composition is None
     torch.testing.assert_close(out.T_ctx_tgt, expected.T_ctx_tgt, rtol=0, atol=0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from helpers import make_K, quiet_config, smooth_texture, tiny_batch, to_tensor, twin_models
+from helpers import make_K, quiet_config, smooth_texture, tiny_batch, to_tensor, training_twins
 
 from models.geometry import pose_vec_to_transform, warp_image
 from models.losses import photometric_error
@@ -86,11 +86,9 @@ def test_static_view_error_averages_each_samples_valid_pixels_only() -> None:
 def test_static_view_term_warps_each_target_with_its_answer_for_itself() -> None:
     sample = tiny_batch()
     tgt, ctx, K = sample["rgb_tgt"], sample["rgb_ctx"], sample["K"]
-    weighted, plain = twin_models(quiet_config("loss.static_view_weight=0.5"), quiet_config())
-    weighted.train(), plain.train()
-    out = weighted(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
-    with torch.no_grad():
-        expected = plain(tgt, ctx, K, generator=torch.Generator().manual_seed(0))
+    weighted, out, expected = training_twins(
+        quiet_config("loss.static_view_weight=0.5"), quiet_config(), sample
+    )
     error = out.loss.static_view
     assert error is not None and float(error.detach()) > 0 and expected.loss.static_view is None
     torch.testing.assert_close(out.loss.total, expected.loss.total + 0.5 * error, rtol=1e-6, atol=0)
