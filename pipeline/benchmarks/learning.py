@@ -75,13 +75,15 @@ SNIPPET_STRIDES = (1, 2)
 MAIN_STEPS = 8000
 
 
-def make_data(root: Path, quick: bool, train_worlds: int) -> dict[str, object]:
-    """Render the three sets and ingest the training worlds (last world: the val split)."""
+def make_data(root: Path, quick: bool, train_worlds: int, size: tuple[int, int]
+              ) -> dict[str, object]:  # fmt: skip
+    """Render the three sets at ``size`` (width, height) and ingest the training worlds (last
+    world: the val split)."""
     frames = 40 if quick else None
     train = worlds.write_train(root / "train_src", 4 if quick else train_worlds,
-                               frames or worlds.TRAIN_FRAMES)  # fmt: skip
-    val = worlds.write_val(root / "val_src", frames or worlds.VAL_FRAMES)
-    test = worlds.write_test(root / "test_src", frames)
+                               frames or worlds.TRAIN_FRAMES, size)  # fmt: skip
+    val = worlds.write_val(root / "val_src", frames or worlds.VAL_FRAMES, size)
+    test = worlds.write_test(root / "test_src", frames, size)
     options = IngestOptions(
         max_samples_per_shard=32,
         val_fraction=0.0,
@@ -103,6 +105,16 @@ def arms_to_run(seeds: tuple[int, ...], arm_steps: int, sweep_steps: int,
             runs += [(Arm(name, (MAIN_CONFIG, EXPERIMENTS / file), (*overrides, f"seed={first}")),
                       first, budget, False) for name, file in table.items()]  # fmt: skip
     return runs
+
+
+def input_size(arms: list[Arm]) -> tuple[int, int]:
+    """The (width, height) every arm trains at, which the worlds are rendered at; arms that
+    disagree are an error (they share the worlds)."""
+    sizes = {(cfg.data.width, cfg.data.height) for cfg in map(resolved, arms)}
+    if len(sizes) != 1:
+        raise ValueError(f"the arms train at different input sizes {sorted(sizes)}; they "
+                         "share one set of worlds")  # fmt: skip
+    return sizes.pop()
 
 
 def benchmark_learning(
@@ -138,15 +150,17 @@ def benchmark_learning(
         main_runs[seeds[0]] = main_runs.pop(None)
     main_steps = steps or (60 if quick else MAIN_STEPS)
     arm_steps = (40 if quick else 3000) if arm_steps is None else arm_steps
+    planned = arms_to_run(seeds, arm_steps, sweep_steps, overrides)
+    size = input_size([arm for arm, *_ in planned])
     uri = tracking.resolve_tracking_uri(None)
     tracking.init_store(uri)
     started = time.monotonic()
     scored: list[Scored] = []
     with tempfile.TemporaryDirectory(prefix="bench_learning_") as tmp:
         root = Path(tmp)
-        data = make_data(root, quick, train_worlds or worlds.TRAIN_WORLDS)
+        data = make_data(root, quick, train_worlds or worlds.TRAIN_WORLDS, size)
         shards = data["shards"]
-        for arm, seed, budget, main in arms_to_run(seeds, arm_steps, sweep_steps, overrides):
+        for arm, seed, budget, main in planned:
             earlier = main_runs.get(seed) if main else reuse.get(arm.name)
             run: ArmRun = (
                 reuse_arm(arm, earlier, shards, root, uri)
@@ -181,8 +195,8 @@ def report(scored: list[Scored], baselines: dict, val_baselines: dict, main_step
         + "".join(f", `--set {o}`" for o in overrides)
         + f" (learning rate {lr_schedule_text(cfg.optim.lr_gamma)}), {main_steps} steps per seed"
         f" ({', '.join(str(s.seed) for s in mains)}); 2 Ray Train workers, batch "
-        f"{cfg.optim.batch_size}, {worlds.SIZE}x{worlds.SIZE}; training shards with snippets at "
-        f"strides {', '.join(map(str, SNIPPET_STRIDES))}; {minutes:.0f} min in all"
+        f"{cfg.optim.batch_size}, {cfg.data.width}x{cfg.data.height}; training shards with "
+        f"snippets at strides {', '.join(map(str, SNIPPET_STRIDES))}; {minutes:.0f} min in all"
         + (" (`--quick`: a plumbing check, not the proof)" if quick else "")
         + ". Test: 8 held-out worlds (KITTI paths 09, 10 and 06 from their start, 02 from frame "
         "3000; world seeds 12 and 13). Pose errors are ratios to the constant straight-ahead "

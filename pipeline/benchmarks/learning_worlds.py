@@ -21,7 +21,8 @@ from pathlib import Path
 
 from ingest.synthetic import SynthConfig, write_dataset
 
-SIZE = 128  # rendered and trained at SIZE x SIZE, the `cpu` preset's network input
+SIZE = 128  # the `cpu` preset's network input, SIZE x SIZE; the benchmark renders its worlds
+# at the main arm's input size, so that no image is resized on the way to the network
 TRAIN_PATHS = ("00", "02", "05", "08")
 TRAIN_SEED, TRAIN_FRAMES, TRAIN_WORLDS = 11, 120, 48
 VAL_PATHS, VAL_SEED, VAL_FRAMES = ("03", "04", "07"), 31, 250
@@ -61,13 +62,17 @@ def world_config(paths: tuple[str, ...], seed: int, count: int, frames: int, sta
                        kitti_start=start)  # fmt: skip
 
 
-def write_train(root: Path, worlds: int = TRAIN_WORLDS, frames: int = TRAIN_FRAMES) -> WorldSet:
-    write_dataset(world_config(TRAIN_PATHS, TRAIN_SEED, worlds, frames), "kitti", root, workers=2)
+def write_train(root: Path, worlds: int = TRAIN_WORLDS, frames: int = TRAIN_FRAMES,
+                size: tuple[int, int] = (SIZE, SIZE)) -> WorldSet:  # fmt: skip
+    """The training worlds at ``size`` (width, height), as every writer here takes it."""
+    config = world_config(TRAIN_PATHS, TRAIN_SEED, worlds, frames, 0, *size)
+    write_dataset(config, "kitti", root, workers=2)
     return WorldSet(root, tuple(f"{i:02d}" for i in range(worlds)))
 
 
-def write_val(root: Path, frames: int = VAL_FRAMES) -> WorldSet:
-    config = world_config(VAL_PATHS, VAL_SEED, len(VAL_PATHS), frames)
+def write_val(root: Path, frames: int = VAL_FRAMES, size: tuple[int, int] = (SIZE, SIZE)
+              ) -> WorldSet:  # fmt: skip
+    config = world_config(VAL_PATHS, VAL_SEED, len(VAL_PATHS), frames, 0, *size)
     write_dataset(config, "kitti", root, workers=2)
     return WorldSet(root, tuple(f"{i:02d}" for i in range(len(VAL_PATHS))))
 
@@ -77,7 +82,8 @@ def test_world_name(path: str, seed: int) -> str:
     return f"{path}-s{seed}"
 
 
-def write_test(root: Path, frames: int | None = None) -> WorldSet:
+def write_test(root: Path, frames: int | None = None, size: tuple[int, int] = (SIZE, SIZE)
+               ) -> WorldSet:  # fmt: skip
     """The eight test worlds in one ``kitti``-layout root, named by ``test_world_name``
     (``frames`` shortens every world, for ``--quick``)."""
     names = []
@@ -85,7 +91,7 @@ def write_test(root: Path, frames: int | None = None) -> WorldSet:
         for group in TEST_GROUPS:
             part = root / f"part-s{seed}-{group.start}-{'-'.join(group.paths)}"
             config = world_config(group.paths, seed, len(group.paths), frames or group.frames,
-                                  group.start)  # fmt: skip
+                                  group.start, *size)  # fmt: skip
             write_dataset(config, "kitti", part, workers=2)
             for index, path in enumerate(group.paths):
                 name = test_world_name(path, seed)

@@ -12,7 +12,7 @@ import pytest
 
 from pipeline import tracking
 from pipeline.benchmarks.common import main_run_entry, main_run_map, seed_list
-from pipeline.benchmarks.learning import benchmark_learning
+from pipeline.benchmarks.learning import benchmark_learning, input_size
 from pipeline.benchmarks.learning_report import (
     Scored,
     acceptance,
@@ -22,9 +22,15 @@ from pipeline.benchmarks.learning_report import (
     row,
     worlds_below,
 )
-from pipeline.benchmarks.learning_runs import ArmRun, config_mismatches, lr_schedule_text
+from pipeline.benchmarks.learning_runs import (
+    MAIN_CONFIG,
+    Arm,
+    ArmRun,
+    config_mismatches,
+    lr_schedule_text,
+)
 from pipeline.benchmarks.learning_scores import METRICS, pooled, ratios
-from pipeline.benchmarks.learning_worlds import world_config
+from pipeline.benchmarks.learning_worlds import world_config, write_test, write_val
 from pipeline.config import load_config, to_flat_dict
 from pipeline.metric_names import logged_metrics
 
@@ -194,3 +200,20 @@ def test_a_wider_world_keeps_the_field_of_view_with_more_pixels_per_degree() -> 
 
     assert horizontal_fov(wide) == pytest.approx(horizontal_fov(square))
     assert wide.fx / square.fx == pytest.approx(2.0)  # pixels per degree at the centre
+
+
+def test_the_worlds_follow_the_arms_input_size_and_arms_must_agree_on_it() -> None:
+    wide = ("data.width=256", "data.height=64")
+    plain, widened = Arm("a", (MAIN_CONFIG,), ()), Arm("b", (MAIN_CONFIG,), wide)
+    assert input_size([plain]) == (128, 128) and input_size([widened, widened]) == (256, 64)
+    with pytest.raises(ValueError, match=r"different input sizes \[\(128, 128\), \(256, 64\)\]"):
+        input_size([plain, widened])
+
+
+def test_every_set_is_written_at_the_size_asked_for(tmp_path: Path) -> None:
+    val = write_val(tmp_path / "val", 2, (32, 16))
+    test = write_test(tmp_path / "test", 2, (32, 16))
+    for world_set in (val, test):
+        for name in world_set.names:
+            image = cv2.imread(str(world_set.root / "sequences" / name / "image_2" / "000001.png"))
+            assert image.shape == (16, 32, 3), (world_set.root, name)
