@@ -16,7 +16,7 @@
 Every command is printed before it runs. The Ray head it started is stopped at the end (also
 on failure or Ctrl-C). Data goes to ``data/demo/`` (``--data``), runs to the default mlflow
 store ``data/mlflow/`` (or ``$MLFLOW_TRACKING_URI``). ``--scale N`` multiplies frames and
-steps (default 1: about 17 minutes on 2 cores); ``--quick`` is the same pipeline at a plumbing
+steps (default 1: about 8 minutes on 2 cores); ``--quick`` is the same pipeline at a plumbing
 size (tests use it). The demo shows the machinery; a model that beats the baselines needs
 the budget of ``jobs/benchmark.py learning``.
 """
