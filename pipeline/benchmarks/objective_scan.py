@@ -87,12 +87,18 @@ def sample(world: World, t: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     return frames[1:2], frames[0::2][None], torch.from_numpy(world.K).float()[None]
 
 
-def true_depth_loss(model: SfMModel, world: World, t: int, vec: torch.Tensor) -> float:
-    """The photometric loss of target t with its true depth and the motions ``vec`` (2, 6)."""
-    tgt, ctx, K = sample(world, t)
+def true_depth(world: World, t: int) -> torch.Tensor:
+    """(1, 1, H, W) the rendered depth of frame t in metres, the sky at ``SKY_DEPTH_M``."""
     depth = torch.from_numpy(world.depth[t]).clone()
     depth[depth <= 0] = SKY_DEPTH_M
-    depth = depth[None, None].float()
+    return depth[None, None].float()
+
+
+def true_depth_loss(model: SfMModel, inputs: tuple[torch.Tensor, ...], depth: torch.Tensor,
+                    vec: torch.Tensor) -> float:  # fmt: skip
+    """The photometric loss of a target's ``sample`` ``inputs`` with its ``true_depth`` and
+    the motions ``vec`` (2, 6)."""
+    tgt, ctx, K = inputs
     warped, valid = model.warp_contexts(ctx, depth, pose_vec_to_transform(vec.float())[None], K)
     spec = model.objective_spec
     loss = multiscale_loss(tgt, ctx, [warped], [1.0 / depth], ssim_weight=spec.ssim_weight,
@@ -107,10 +113,11 @@ def scan_true_depth(model: SfMModel, worlds: list[World], every: int) -> dict[st
     count = 0
     for world in worlds:
         for t in range(1, len(world.frames) - 1, every):
-            truth = true_vectors(world, t)
+            inputs, depth, truth = sample(world, t), true_depth(world, t), true_vectors(world, t)
             for name, part, scales in (("yaw", YAW, YAW_SCALES), ("step", STEP, STEP_SCALES)):
                 for i, s in enumerate(scales):
-                    totals[name][i] += true_depth_loss(model, world, t, scaled(truth, part, s))
+                    totals[name][i] += true_depth_loss(model, inputs, depth,
+                                                       scaled(truth, part, s))  # fmt: skip
             count += 1
     return {name: (values / count).tolist() for name, values in totals.items()}
 
@@ -125,7 +132,7 @@ def scan_model(model: SfMModel, worlds: list[World], every: int) -> dict:
             with torch.no_grad():
                 net_tgt, net_ctx = model.network_inputs(tgt, ctx, None)
                 disps, T_pred, _ = model.predict_geometry(net_tgt, net_ctx, None, None)
-                depth = model.predict_depth(tgt)[0, 0]
+                depth = 1.0 / model.inv_depth(disps[0])[0, 0]  # the scale-0 depth
                 gt = torch.from_numpy(world.depth[t])
                 ratio = float(depth[gt > 0].median() / gt[gt > 0].median())
                 truth = scaled(true_vectors(world, t).float(), STEP, ratio)

@@ -11,7 +11,9 @@ from pipeline.benchmarks.learning_worlds import world_config
 from pipeline.benchmarks.objective_scan import (
     STEP,
     YAW,
+    sample,
     scaled,
+    true_depth,
     true_depth_loss,
     true_vectors,
     turn_statistics,
@@ -36,10 +38,11 @@ def test_the_true_depth_loss_is_lowest_at_the_true_yaw_and_step(turning_world: W
     t = 5
     truth = true_vectors(turning_world, t)
     assert np.degrees(abs(float(truth[1, YAW]))) > 2.0  # a bend, so the yaw matters
-    at_truth = true_depth_loss(model, turning_world, t, truth)
+    inputs, depth = sample(turning_world, t), true_depth(turning_world, t)
+    at_truth = true_depth_loss(model, inputs, depth, truth)
     for part, scales in ((YAW, (0.0, 2.0)), (STEP, (0.5, 2.0))):
         for s in scales:
-            assert true_depth_loss(model, turning_world, t, scaled(truth, part, s)) > at_truth
+            assert true_depth_loss(model, inputs, depth, scaled(truth, part, s)) > at_truth
 
 
 def test_turn_statistics_of_exact_and_of_turn_blind_predictions() -> None:
