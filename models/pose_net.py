@@ -24,7 +24,11 @@ Decisions the paper leaves open (docs/method.md f.1, f.3), each a constructor ar
   group and lose it entirely (a static pair's near-zero difference is blown up); fewer groups
   keep the ratios. In the supervised tower probe a tower without it measured the step several
   times sooner than with 2 groups (docs/research-notes.md); it keeps a tower's units alive
-  over long runs, which is why the ``cpu`` preset has it.
+  over long runs, which is why the ``cpu`` preset has it. ``depth_group_norm`` sets it for
+  the depth tower alone (None: as ``group_norm``): a tower that must keep the amplitude of
+  its frames' difference can go without while the other keeps its units alive; without it
+  the depth tower of a 6000-step run thinned out until none of its units was left
+  (docs/research-notes.md).
 - ``pair_input``: what the first conv of each tower sees. ``"frames"`` (default): the two
   frames stacked, ``(x1, x2)``. ``"difference"``: ``(x1, gain * (x2 - x1))``, the first frame
   and the change to the second, amplified by ``difference_gain``. It is an invertible linear
@@ -202,6 +206,7 @@ class PoseNet(nn.Module):
         fusion: how the towers' outputs are fused (module docstring).
         width_mult: channel multiplier for both towers.
         group_norm: GroupNorm in the towers.
+        depth_group_norm: GroupNorm in the depth tower; None: as ``group_norm``.
         group_norm_groups: groups of each GroupNorm (module docstring).
         pair_input: ``"frames"`` or ``"difference"`` (module docstring).
         difference_gain: the factor on ``x2 - x1`` for ``"difference"``.
@@ -215,6 +220,7 @@ class PoseNet(nn.Module):
         fusion: Fusion = "mean",
         width_mult: float = 1.0,
         group_norm: bool = False,
+        depth_group_norm: bool | None = None,
         group_norm_groups: int = GROUP_NORM_GROUPS,
         pair_input: PairInput = "frames",
         difference_gain: float = 1.0,
@@ -240,8 +246,12 @@ class PoseNet(nn.Module):
             else CorrelationTower(width_mult=width_mult, **norm)
         )
         feat = self.rgb_tower.out_channels
+        depth_norm = {**norm, "group_norm": group_norm if depth_group_norm is None
+                      else depth_group_norm}  # fmt: skip
         self.depth_tower = (
-            PoseTower(DEPTH_PAIR_CHANNELS, width_mult=width_mult, **norm) if two_stream else None
+            PoseTower(DEPTH_PAIR_CHANNELS, width_mult=width_mult, **depth_norm)
+            if two_stream
+            else None
         )
         if two_stream and fusion == "concat":
             self.rgb_head = nn.Conv2d(2 * feat, POSE_DOF, 1)

@@ -33,6 +33,7 @@ def build_pose_net(cfg: TrainConfig) -> PoseNet:
         fusion=pose.fusion,
         width_mult=pose.width_mult,
         group_norm=pose.group_norm,
+        depth_group_norm=pose.depth_group_norm,
         group_norm_groups=pose.group_norm_groups,
         pair_input=pose.pair_input,
         difference_gain=pose.difference_gain,

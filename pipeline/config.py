@@ -54,6 +54,7 @@ class PoseNetConfig:
     detach_depth: bool = True  # stop pose-loss gradients into the depth net (models.sfm)
     width_mult: float = 1.0  # channel multiplier of both towers
     group_norm: bool = False  # GroupNorm in the towers (packnet) or none (SfMLearner)
+    depth_group_norm: bool | None = None  # GroupNorm in the depth tower alone; None: as group_norm
     group_norm_groups: int = 16  # groups of each tower GroupNorm (packnet: 16); see pose_net
     # The towers' first conv sees the two frames ("frames", the paper) or the first frame and
     # difference_gain x their difference ("difference": the same function class; pose_net).

@@ -48,3 +48,17 @@ def test_bad_input_options_are_refused() -> None:
         PoseNet(pair_input="sum")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="group_norm_groups"):
         PoseNet(group_norm_groups=0)
+
+
+@pytest.mark.parametrize(("group_norm", "depth_group_norm", "expected"),
+                         [(False, True, (0, 7)), (True, False, (7, 0)), (True, None, (7, 7)),
+                          (False, None, (0, 0))])  # fmt: skip
+def test_depth_tower_group_norm_is_set_apart_from_the_rgb_tower(
+    group_norm: bool, depth_group_norm: bool | None, expected: tuple[int, int]
+) -> None:
+    net = PoseNet(two_stream=True, width_mult=0.5, group_norm=group_norm,
+                  depth_group_norm=depth_group_norm)  # fmt: skip
+    assert net.depth_tower is not None
+    counts = tuple(sum(isinstance(m, nn.GroupNorm) for m in tower.layers)
+                   for tower in (net.rgb_tower, net.depth_tower))  # fmt: skip
+    assert counts == expected
