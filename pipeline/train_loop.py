@@ -351,5 +351,6 @@ def fit(cfg: TrainConfig, job: JobSpec, board: Any = None) -> ray.train.Result:
     result = trainer.fit()
     collapse = ray.get(board.snapshot.remote()).collapse
     if collapse is not None:
-        raise TrainingCollapsedError(collapse)
+        last = result.checkpoint.path if result.checkpoint else None
+        raise TrainingCollapsedError(collapse, last)
     return result

@@ -140,7 +140,15 @@ def split_input_gradient_key(key: str) -> tuple[str, str] | None:
 
 
 class TrainingCollapsedError(RuntimeError):
-    """The run can no longer learn: a non-finite loss, or no gradient at all for many steps."""
+    """The run can no longer learn: a non-finite loss, or no gradient at all for many steps.
+
+    ``last_checkpoint``: the path of the run's last checkpoint before it stopped, where the
+    caller knows it (``pipeline.train_loop.fit`` does), so that what was learned is not lost.
+    """
+
+    def __init__(self, message: str, last_checkpoint: str | None = None) -> None:
+        super().__init__(message)
+        self.last_checkpoint = last_checkpoint
 
 
 class CollapseWatch:

@@ -52,7 +52,7 @@ from pipeline.inference import (
     CheckpointSource,
     resolve_checkpoint,
 )
-from pipeline.job_output import RESULT_BEST, RESULT_CHECKPOINT, RESULT_RUN
+from pipeline.job_output import RESULT_BEST, RESULT_CHECKPOINT, RESULT_RUN, RESULT_STOPPED
 from pipeline.progress import ProgressPrinter, start_board
 from pipeline.train_loop import (
     CHECKPOINT_SCORE,
@@ -405,6 +405,11 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
             f"{stage}: not retried, since a restart from the last checkpoint would replay the "
             f"same steps (mlflow run {run_id} marked failed)"
         )
+        # What it learned up to its last checkpoint stays usable (scored, fine-tuned from).
+        print(f"{RESULT_STOPPED}training collapsed: {error}")
+        print(f"{RESULT_CHECKPOINT}{error.last_checkpoint or 'none'}")
+        if run_id is not None:
+            print(f"{RESULT_RUN}{run_id}", flush=True)
         return EXIT_FAILED
     except KeyboardInterrupt:
         tracker.end(tracking.RUN_KILLED)

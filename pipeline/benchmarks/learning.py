@@ -213,11 +213,14 @@ def report(scored: list[Scored], baselines: dict, val_baselines: dict, main_step
     ]
     for s in scored:
         label = f"**{s.run.name}**" if s.main else s.run.name
+        label += " (stopped early)" if s.run.stopped else ""
         lines.append(row(label, str(s.seed), str(s.run.steps), f"{s.run.minutes:.0f}", s.test,
                          straight))  # fmt: skip
     for name, per_world in baselines.items():
         lines.append(row(f"baseline: {name.replace('_', ' ')}", "-", "-", "-", per_world,
                          straight))  # fmt: skip
+    lines += [f"- {s.run.name}, seed {s.seed}: {s.run.stopped}; scored at its last checkpoint "
+              f"(step {s.run.steps})" for s in scored if s.run.stopped]  # fmt: skip
     lines += ["", "### Validation worlds (for choosing settings)", "", *HEADER]
     for s in mains:
         lines.append(row(f"{s.run.name}", str(s.seed), str(s.run.steps), f"{s.run.minutes:.0f}",

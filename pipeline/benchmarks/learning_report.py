@@ -107,6 +107,9 @@ def acceptance(scored: Scored, straight: dict[str, Metrics]) -> list[str]:
     minutes = scored.run.minutes
     lines.append(f"training {minutes:.0f} min (<= {MAX_MINUTES:.0f}): "
                  f"{'met' if minutes <= MAX_MINUTES else 'NOT met'}")  # fmt: skip
+    if scored.run.stopped:
+        lines.append(f"trained to the end of its budget: NOT met ({scored.run.stopped}; scored "
+                     f"at its last checkpoint, step {scored.run.steps})")  # fmt: skip
     return lines
 
 
@@ -134,6 +137,7 @@ def learning_json(command: str, code: str, arms: list[Scored],
                 "seed": arm.seed,
                 "steps": arm.run.steps,
                 "minutes": round(arm.run.minutes, 1),
+                "stopped": arm.run.stopped or None,
                 "mlflow_run": arm.run.run_id,
                 "test": metrics(pooled(arm.test)),
                 "test_worlds": {w: metrics(m) for w, m in arm.test.items()},

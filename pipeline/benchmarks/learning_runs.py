@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline import tracking
+from pipeline.checkpoint import load_checkpoint
 from pipeline.config import TrainConfig, load_config, to_flat_dict
 from pipeline.dataset import batches_per_epoch
 from pipeline.job_output import job_result
@@ -49,6 +50,9 @@ class ArmRun:
     checkpoint: str  # the last
     best_checkpoint: str  # lowest validation loss (the last when no other was lower)
     run_id: str
+    # Why the run ended before its budget (its collapse), "" when it ran it all; ``steps`` is
+    # then its last checkpoint's step, which is what is scored.
+    stopped: str = ""
 
 
 def resolved(arm: Arm, extra: list[str] | tuple[str, ...] = ()) -> TrainConfig:
@@ -132,11 +136,11 @@ def train_arm(arm: Arm, shards: Path, steps: int, root: Path, uri: str) -> ArmRu
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     started = time.monotonic()
     result = subprocess.run(command, capture_output=True, text=True, env=env, check=False)
-    if result.returncode != 0:
-        raise RuntimeError(f"arm {arm.name!r} failed:\n{result.stderr[-3000:]}")
     minutes = (time.monotonic() - started) / 60
-    print(f"  {arm.name}: {steps} steps in {minutes:.1f} min", file=sys.stderr, flush=True)
     printed = job_result(result.stdout)
+    if result.returncode != 0:
+        return stopped_arm(arm, printed, minutes, result.stderr)
+    print(f"  {arm.name}: {steps} steps in {minutes:.1f} min", file=sys.stderr, flush=True)
     if "checkpoint" not in printed or "run_id" not in printed:
         raise RuntimeError(
             f"arm {arm.name!r}: no checkpoint or run id in:\n{result.stdout[-2000:]}"
@@ -144,6 +148,20 @@ def train_arm(arm: Arm, shards: Path, steps: int, root: Path, uri: str) -> ArmRu
     checkpoint = printed["checkpoint"]
     return ArmRun(arm.name, steps, minutes, checkpoint, printed.get("best_checkpoint", checkpoint),
                   printed["run_id"])  # fmt: skip
+
+
+def stopped_arm(arm: Arm, printed: dict[str, str], minutes: float, stderr: str) -> ArmRun:
+    """A run that collapsed after writing a checkpoint, marked as stopped and scored at that
+    checkpoint, so that one arm's collapse does not cost the others' results; any other
+    failure raises."""
+    checkpoint = printed.get("checkpoint", "none")
+    if "stopped" not in printed or checkpoint == "none" or "run_id" not in printed:
+        raise RuntimeError(f"arm {arm.name!r} failed:\n{stderr[-3000:]}")
+    steps = load_checkpoint(checkpoint)["state"]["step"]
+    print(f"  {arm.name}: {printed['stopped']}; scored at its last checkpoint (step {steps}), "
+          f"{minutes:.1f} min", file=sys.stderr, flush=True)  # fmt: skip
+    return ArmRun(arm.name, steps, minutes, checkpoint, checkpoint, printed["run_id"],
+                  stopped=printed["stopped"])  # fmt: skip
 
 
 def reuse_arm(arm: Arm, run_id: str, shards: Path, root: Path, uri: str) -> ArmRun:

@@ -33,6 +33,7 @@ from ingest.run import ingest_sequential
 from ingest.session import IngestOptions
 from ingest.synthetic import SynthConfig, write_dataset
 from pipeline import tracking
+from pipeline.benchmarks.learning_runs import Arm, train_arm
 from pipeline.checkpoint import load_checkpoint
 from pipeline.config import load_config
 from pipeline.job_output import job_result
@@ -219,6 +220,24 @@ def test_pretrain_finetune_and_resubmission(data: dict[str, Path], tmp_path: Pat
     assert _steps(client, run_id, "epoch_time_s") == [9]
     checkpoint = client.download_artifacts(run_id, "checkpoint/last", str(tmp_path / "dl"))
     assert load_checkpoint(checkpoint)["state"]["step"] == 12
+
+
+def test_a_benchmark_arm_that_collapses_is_kept_at_its_last_checkpoint(
+    data: dict[str, Path], tmp_path: Path
+) -> None:
+    """The learning benchmark trains each arm as a job: one that collapses after a checkpoint
+    must come back as a stopped arm, scored at that checkpoint, not end the benchmark."""
+    blow_up = ("optim.lr_depth=1e30", "optim.lr_pose=1e30", "optim.warmup_steps=0",
+               "optim.collapse_patience=2")  # fmt: skip
+    arm = Arm("collapsing", (data["config"],), blow_up)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    # 10 steps: a checkpoint every step (a tenth of the run); the loss is finite at step 1.
+    run = train_arm(arm, data["kitti"], 10, tmp_path, uri)
+    assert run.stopped.startswith("training collapsed: rank ")
+    assert 1 <= run.steps < 10
+    assert load_checkpoint(run.checkpoint)["state"]["step"] == run.steps
+    status = MlflowClient(tracking_uri=uri).get_run(run.run_id).info.status
+    assert status == "FAILED"
 
 
 def test_a_killed_worker_restarts_from_the_checkpoint_and_finishes(

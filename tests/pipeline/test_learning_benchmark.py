@@ -172,11 +172,17 @@ def test_acceptance_names_every_bar_met_or_not() -> None:
                   {w: {**m, "static_share": 0.1} for w, m in MODEL.items()}, MODEL)  # fmt: skip
     assert "static_share 0.10 (<= 0.3): met" in acceptance(good, STRAIGHT)
     assert "training 60 min (<= 120): met" in acceptance(good, STRAIGHT)
+    assert not [line for line in acceptance(good, STRAIGHT) if "budget" in line]
+    stopped = Scored(ArmRun("main", 7, 60.0, "c", "c", "r", stopped="training collapsed: x"),
+                     1, True, MODEL, MODEL)  # fmt: skip
+    assert ("trained to the end of its budget: NOT met (training collapsed: x; scored at its "
+            "last checkpoint, step 7)") in acceptance(stopped, STRAIGHT)  # fmt: skip
 
 
 def test_learning_json_has_every_arm_world_and_baseline() -> None:
     scored = [Scored(ArmRun("main", 10, 60.0, "c", "c", "r1"), 1, True, MODEL, MODEL),
-              Scored(ArmRun("rgb", 5, 30.0, "c", "c", "r2"), 1, False, MODEL, MODEL)]  # fmt: skip
+              Scored(ArmRun("rgb", 5, 30.0, "c", "c", "r2", stopped="training collapsed: x"),
+                     1, False, MODEL, MODEL)]  # fmt: skip
     data = learning_json("python jobs/benchmark.py learning", "abc", scored,
                          {"straight_ahead": STRAIGHT, "zero_motion": STRAIGHT})  # fmt: skip
     assert set(data) == {"command", "code", "baselines", "arms"}
@@ -187,6 +193,7 @@ def test_learning_json_has_every_arm_world_and_baseline() -> None:
     assert set(main["test"]) == set(METRICS) and set(main["test_worlds"]) == {"a", "b"}
     assert main["test_worlds"]["a"]["yaw_gain"] is None  # null where it does not apply
     assert not data["arms"][1]["main"]
+    assert main["stopped"] is None and data["arms"][1]["stopped"] == "training collapsed: x"
     assert math.isclose(main["test"]["ate5"], 0.04)
 
 

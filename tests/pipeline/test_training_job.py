@@ -18,7 +18,13 @@ from ingest.session import IngestOptions
 from ingest.synthetic import SynthConfig, write_dataset
 from pipeline import tracking
 from pipeline.config import load_config
-from pipeline.job_output import RESULT_BEST, RESULT_CHECKPOINT, RESULT_RUN, job_result
+from pipeline.job_output import (
+    RESULT_BEST,
+    RESULT_CHECKPOINT,
+    RESULT_RUN,
+    RESULT_STOPPED,
+    job_result,
+)
 from pipeline.training_cli import build_parser
 from pipeline.training_job import (
     JobError,
@@ -199,3 +205,9 @@ def test_job_result_reads_the_lines_a_job_prints() -> None:
         "run_id": "0123abcd",
     }
     assert job_result("no mlflow\ncheckpoint: none") == {"checkpoint": "none"}
+    stopped = f"{RESULT_STOPPED}training collapsed: rank 0: step 7: no gradient ...\n"
+    assert job_result(stopped + f"{RESULT_CHECKPOINT}none\n{RESULT_RUN}0123abcd") == {
+        "stopped": "training collapsed: rank 0: step 7: no gradient ...",
+        "checkpoint": "none",
+        "run_id": "0123abcd",
+    }
