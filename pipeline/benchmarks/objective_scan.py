@@ -35,12 +35,13 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from models.geometry import invert_transform, pose_vec_to_transform, transform_to_pose_vec
+from models.geometry import pose_vec_to_transform, transform_to_pose_vec
 from models.losses import multiscale_loss
 from models.sfm import SfMModel
 from pipeline import cli
 from pipeline.benchmarks.learning_worlds import VAL_FRAMES, VAL_PATHS, VAL_SEED
 from pipeline.benchmarks.probe import OUT, World, render_worlds
+from pipeline.benchmarks.world_truth import depth_scale, true_context_motions
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
 from pipeline.inference import load_model
@@ -75,10 +76,7 @@ def scaled(vec: torch.Tensor, part, scale: float) -> torch.Tensor:
 
 def true_vectors(world: World, t: int) -> torch.Tensor:
     """(2, 6) float64 pose vectors of ``T_ctx_tgt`` for the contexts t-1 and t+1 of target t."""
-    poses = torch.from_numpy(world.poses).double()
-    return transform_to_pose_vec(
-        torch.stack([invert_transform(poses[c]) @ poses[t] for c in (t - 1, t + 1)])
-    )
+    return transform_to_pose_vec(true_context_motions(world, t))
 
 
 def sample(world: World, t: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -133,8 +131,7 @@ def scan_model(model: SfMModel, worlds: list[World], every: int) -> dict:
                 net_tgt, net_ctx = model.network_inputs(tgt, ctx, None)
                 disps, T_pred, _ = model.predict_geometry(net_tgt, net_ctx, None, None)
                 depth = 1.0 / model.inv_depth(disps[0])[0, 0]  # the scale-0 depth
-                gt = torch.from_numpy(world.depth[t])
-                ratio = float(depth[gt > 0].median() / gt[gt > 0].median())
+                ratio = depth_scale(depth, world, t)
                 truth = scaled(true_vectors(world, t).float(), STEP, ratio)
                 pred = transform_to_pose_vec(T_pred[0])
                 for i, (_, make) in enumerate(MODEL_VARIANTS):

@@ -53,6 +53,7 @@ from pipeline.benchmarks.learning_worlds import (
     VAL_SEED,
     world_config,
 )
+from pipeline.benchmarks.world_truth import depth_scale, true_context_motions
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
 from pipeline.config import load_config, to_flat_dict
 from pipeline.evaluation import EvalFrame, evaluate_sequence, score_trajectory
@@ -197,8 +198,6 @@ def loss_scan(model, worlds: list[World]) -> dict[str, list[float]]:
     units: the true step times median(predicted) / median(true depth)), under the objective
     as trained and with the auto-mask or the per-pixel minimum turned off. How sharply the
     loss rises away from 1 is how strongly self-supervision asks for the right step."""
-    from models.geometry import invert_transform
-
     model.eval()
     variants = {"as trained": (True, True), "no auto-mask": (False, True),
                 "no minimum": (True, False), "neither": (False, False)}  # fmt: skip
@@ -206,21 +205,16 @@ def loss_scan(model, worlds: list[World]) -> dict[str, list[float]]:
     count = 0
     for world in worlds:
         frames = torch.from_numpy(world.frames).movedim(-1, -3).float() / 255.0
-        poses = torch.from_numpy(world.poses).float()
         for t in range(1, len(frames) - 1, SCAN_EVERY):
             tgt, ctx = frames[t : t + 1], torch.stack([frames[t - 1], frames[t + 1]])[None]
             K = torch.from_numpy(world.K)[None]
             with torch.no_grad():
                 disps = model.depth_net(tgt)
-                depth = 1.0 / model.inv_depth(disps[0])
-                valid = torch.from_numpy(world.depth[t]) > 0
-                ratio = (
-                    depth[0, 0][valid].median() / torch.from_numpy(world.depth[t])[valid].median()
-                )
-                truth = torch.stack([invert_transform(poses[c]) @ poses[t] for c in (t - 1, t + 1)])
+                ratio = depth_scale(1.0 / model.inv_depth(disps[0])[0, 0], world, t)
+                truth = true_context_motions(world, t).float()
                 for j, scale in enumerate(SCAN_SCALES):
                     T = truth.clone()
-                    T[:, :3, 3] *= float(ratio) * scale
+                    T[:, :3, 3] *= ratio * scale
                     for name, (automask, minimum) in variants.items():
                         model.objective_spec = model.objective_spec._replace(
                             automask=automask, min_over_sources=minimum

@@ -1,0 +1,31 @@
+"""What a rendered world knows that the model must find out: the true motion of a target's
+contexts and the scale between the model's depth and the true one. Shared by the probes'
+loss scan and the objective scan, which score the loss around the true motion."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+from models.geometry import invert_transform
+
+if TYPE_CHECKING:
+    from pipeline.benchmarks.probe import World
+
+
+def true_context_motions(world: World, t: int) -> torch.Tensor:
+    """(2, 4, 4) float64 ``T_ctx_tgt`` for the contexts t-1 and t+1 of target t (metres)."""
+    poses = torch.from_numpy(world.poses).double()
+    return torch.stack([invert_transform(poses[c]) @ poses[t] for c in (t - 1, t + 1)])
+
+
+def depth_scale(depth: torch.Tensor, world: World, t: int) -> float:
+    """median(predicted) / median(true) depth of frame t over the pixels with a true depth
+    (the rendered depth is 0 on the sky): metres into the model's depth units.
+
+    Args:
+        depth: (H, W) the model's depth of frame t.
+    """
+    true = torch.from_numpy(world.depth[t])
+    return float(depth[true > 0].median() / true[true > 0].median())
