@@ -20,6 +20,7 @@ import argparse
 import hashlib
 import json
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -366,7 +367,9 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
 
     started_ray = False
     try:
+        stop_on_sigterm()
         started_ray = _start_ray(args.worker_logs)
+        stop_on_sigterm()
         check_cluster(args.workers, args.cpus_per_worker, args.gpus_per_worker)
         job = JobSpec(
             shards=shards,
@@ -449,6 +452,20 @@ def run_job(stage: str, args: argparse.Namespace) -> int:
         print(f"{RESULT_RUN}{run_id}; models: {', '.join(described)}")
         print(f"dashboard: {tracking.dashboard_command(uri)}", flush=True)
     return 0
+
+
+def stop_on_sigterm() -> None:
+    """Let SIGTERM stop the job as Ctrl-C does (a clean stop, its mlflow run marked killed).
+
+    ``kill PID`` and ``ray job stop`` (SIGTERM, then SIGKILL a few seconds later) would
+    otherwise end the process without a word and leave its mlflow run RUNNING. Installed
+    again once Ray has started: ``ray.init`` puts its own handler in place, which dies.
+    """
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
 
 
 def interruptible(fn: Callable[[], Any]) -> Any:

@@ -62,10 +62,14 @@ def test_missing_shards_are_one_line(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.ray
-def test_ctrl_c_stops_a_training_job_cleanly(tmp_path: Path) -> None:
-    """Ctrl-C in a terminal (SIGINT to the whole foreground process group) while the job
-    trains: it stops within seconds with exit 130 and one line saying how to resume, no
-    traceback and no Ray process left behind."""
+@pytest.mark.parametrize("how", ["ctrl-c", "kill"])
+def test_ctrl_c_or_kill_stops_a_training_job_cleanly(tmp_path: Path, how: str) -> None:
+    """Ctrl-C in a terminal (SIGINT to the whole foreground process group), or ``kill PID``
+    (SIGTERM to the job alone, as ``ray job stop`` sends it), while the job trains: it stops
+    within seconds with exit 130 and one line saying how to resume, no traceback, its mlflow
+    run marked killed and no Ray process left behind."""
+    from mlflow.tracking import MlflowClient
+
     from ingest.run import ingest_sequential
     from ingest.session import IngestOptions
     from ingest.synthetic import SynthConfig, write_dataset
@@ -74,9 +78,10 @@ def test_ctrl_c_stops_a_training_job_cleanly(tmp_path: Path) -> None:
                   "sessions", tmp_path / "src")  # fmt: skip
     ingest_sequential("sessions", tmp_path / "src", str(tmp_path / "shards"),
                       IngestOptions(val_sessions=("session_0002",)))  # fmt: skip
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     command = [sys.executable, "jobs/pretrain.py", "--shards", str(tmp_path / "shards"),
-               "--no-mlflow", "--storage", str(tmp_path / "runs"), "--set", "optim.epochs=400",
-               "--set", "data.height=64", "--set", "data.width=64"]  # fmt: skip
+               "--mlflow-uri", uri, "--storage", str(tmp_path / "runs"), "--set",
+               "optim.epochs=400", "--set", "data.height=64", "--set", "data.width=64"]  # fmt: skip
     job = subprocess.Popen(
         command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         start_new_session=True,  # its own group, as a terminal's foreground job
@@ -90,7 +95,10 @@ def test_ctrl_c_stops_a_training_job_cleanly(tmp_path: Path) -> None:
         assert job.poll() is None, "".join(lines)
         time.sleep(0.5)
     assert any(line.startswith("step ") for line in lines), "training never started"
-    os.killpg(job.pid, signal.SIGINT)
+    if how == "ctrl-c":
+        os.killpg(job.pid, signal.SIGINT)
+    else:
+        os.kill(job.pid, signal.SIGTERM)
     started = time.monotonic()
     try:
         code = job.wait(timeout=60)
@@ -103,5 +111,9 @@ def test_ctrl_c_stops_a_training_job_cleanly(tmp_path: Path) -> None:
     assert time.monotonic() - started < 30
     assert "pretrain: interrupted; stopping the workers. The same command resumes" in err
     assert "Traceback" not in err and "***" not in err
+    (run,) = MlflowClient(tracking_uri=uri).search_runs(
+        [e.experiment_id for e in MlflowClient(tracking_uri=uri).search_experiments()]
+    )
+    assert run.info.status == "KILLED"
     time.sleep(3)
     assert subprocess.run(["pgrep", "-g", str(job.pid)], capture_output=True).stdout == b""
