@@ -380,7 +380,7 @@ def multiscale_loss(
         automask: compete against the identity errors of the unwarped sources (eq. 2).
         min_over_sources: per-pixel minimum over sources (paper eq. 3) or their average.
         average_sources: (B,) bool, samples that average their sources even under
-            ``min_over_sources`` (``models.augment.retarget_to_first_frame``), or None.
+            ``min_over_sources`` (``models.sample_transforms.retarget_to_first_frame``), or None.
         valid: one (B, N, H, W) bool per scale, where each warped source projects inside its
             image (``warp_image``); the averaged samples average over those (``average_where``).
             None: every source counts everywhere.

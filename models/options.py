@@ -61,13 +61,14 @@ class Augmentation(NamedTuple):
 class Pressures(NamedTuple):
     """Experimental frame-pair pressures on the pose net (not in the paper; 0: off, no draw).
 
-    ``reversal_probability``: play a sample backwards (``models.augment.reverse_samples``;
-    needs symmetric context offsets). ``retarget_probability``: make a sample's earliest frame
-    its target (``models.augment.retarget_to_first_frame``: contexts one and two frames ahead,
+    ``reversal_probability``: play a sample backwards
+    (``models.sample_transforms.reverse_samples``; needs symmetric context offsets).
+    ``retarget_probability``: make a sample's earliest frame its target
+    (``models.sample_transforms.retarget_to_first_frame``: contexts one and two frames ahead,
     the loss averaged over them). ``static_pair_weight``: the motion predicted for a target
     paired with itself, whose truth is the identity (``models.pair_terms.static_pair_share``).
     ``rotation_pair_weight``: each target paired with its view from the camera turned by a
-    random yaw up to ``rotation_pair_max_deg`` (``models.augment.rotation_pairs``).
+    random yaw up to ``rotation_pair_max_deg`` (``models.sample_transforms.rotation_pairs``).
     ``composition_weight``: the motion predicted between the two contexts against the
     composition of the two predicted through the target (``models.pair_terms.composition_error``;
     needs two contexts in time order). ``static_view_weight``: the target warped onto itself

@@ -37,7 +37,7 @@ def static_pair_share(static_vec: torch.Tensor, moving_vec: torch.Tensor) -> tor
 
 def rotation_pair_error(predicted_vec: torch.Tensor, true_vec: torch.Tensor) -> torch.Tensor:
     """Mean absolute error (radians) of the rotation part of (B, 6) pose vectors
-    ``[tx, ty, tz, rx, ry, rz]``: the turn of a ``models.augment.rotation_pairs`` pair is
+    ``[tx, ty, tz, rx, ry, rz]``: the turn of a ``models.sample_transforms.rotation_pairs`` pair is
     known by construction; its translation (none) is left alone, so the term cannot pull the
     step length, and with it the depth scale, anywhere."""
     return (predicted_vec[:, 3:] - true_vec[:, 3:]).abs().mean()

@@ -6,7 +6,7 @@ Data flow (docs/method.md a.1):
 2. Pose net on temporally ordered pairs. For a context after the target,
    ``P(I_t, I_c)`` is ``T_c_t`` = ``T_ctx_tgt`` directly; for one before it, ``P(I_c, I_t)``
    is ``T_t_c`` and is inverted (decided per sample: a re-targeted training sample,
-   ``models.augment.retarget_to_first_frame``, has both contexts ahead). Noise patches
+   ``models.sample_transforms.retarget_to_first_frame``, has both contexts ahead). Noise patches
    and colour jitter touch the pose net's (and jitter the depth net's) inputs only; the loss
    compares clean images.
 3. Every scale's disparity is upsampled to the input resolution, turned into depth, and used
@@ -25,16 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from models.augment import (
-    apply_noise_patches_to_pair,
-    color_jitter,
-    mirror_samples,
-    retarget_to_first_frame,
-    retargeted_offsets,
-    reversal_permutation,
-    reverse_samples,
-    rotation_pairs,
-)
+from models.augment import apply_noise_patches_to_pair, color_jitter
 from models.depth_net import DispNet, disp_to_inv_depth, normalize_image
 from models.geometry import (
     invert_transform,
@@ -52,6 +43,14 @@ from models.pair_terms import (
     static_view_error,
 )
 from models.pose_net import PoseNet, depth_stream_input
+from models.sample_transforms import (
+    mirror_samples,
+    retarget_to_first_frame,
+    retargeted_offsets,
+    reversal_permutation,
+    reverse_samples,
+    rotation_pairs,
+)
 
 
 class SfMOutput(NamedTuple):

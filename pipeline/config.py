@@ -78,7 +78,7 @@ class LossConfig:
     static_pair_weight: float = 0.0
     # Weight of the rotation-pair term: each target paired with its view from the camera
     # turned by a random yaw up to rotation_pair_max_deg (a homography: exact at any depth),
-    # the predicted turn against the drawn one (models.augment.rotation_pairs,
+    # the predicted turn against the drawn one (models.sample_transforms.rotation_pairs,
     # models.pair_terms.rotation_pair_error); 0: off.
     rotation_pair_weight: float = 0.0
     rotation_pair_max_deg: float = 3.0
@@ -123,12 +123,12 @@ class AugmentConfig:
     # paper does not say, so 0 (off) in the paper preset; 0.5 in the cpu preset.
     mirror_probability: float = 0.0
     # Play whole samples backwards (contexts at -k and +k swapped), so that no image the pose
-    # net sees first of a pair comes with one motion only (models.augment.reverse_samples);
-    # 0: off.
+    # net sees first of a pair comes with one motion only
+    # (models.sample_transforms.reverse_samples); 0: off.
     reversal_probability: float = 0.0
     # Make a sample's earliest frame its target, so its contexts lie one and two frames ahead
     # and the first image of a pose pair comes with more than one step
-    # (models.augment.retarget_to_first_frame); 0: off.
+    # (models.sample_transforms.retarget_to_first_frame); 0: off.
     retarget_probability: float = 0.0
 
 

@@ -17,15 +17,17 @@ from models.augment import (
     apply_noise_patches_to_pair,
     color_jitter,
     draw_squares,
-    mirror_samples,
     patch_side_range,
+    sample_patch_masks,
+)
+from models.geometry import transform_to_pose_vec
+from models.sample_transforms import (
+    mirror_samples,
     retarget_to_first_frame,
     reversal_permutation,
     reverse_samples,
     rotation_pairs,
-    sample_patch_masks,
 )
-from models.geometry import transform_to_pose_vec
 
 PAPER_PATCHES = NoisePatchSpec(
     coverage=(0.2, 0.4), side_px=(80, 100), reference_size=320, probability=1.0
