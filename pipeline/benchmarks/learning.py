@@ -80,10 +80,11 @@ def make_data(root: Path, quick: bool, train_worlds: int, size: tuple[int, int]
     """Render the three sets at ``size`` (width, height) and ingest the training worlds (last
     world: the val split)."""
     frames = 40 if quick else None
+    at = {"width": size[0], "height": size[1]}
     train = worlds.write_train(root / "train_src", 4 if quick else train_worlds,
-                               frames or worlds.TRAIN_FRAMES, size)  # fmt: skip
-    val = worlds.write_val(root / "val_src", frames or worlds.VAL_FRAMES, size)
-    test = worlds.write_test(root / "test_src", frames, size)
+                               frames or worlds.TRAIN_FRAMES, **at)  # fmt: skip
+    val = worlds.write_val(root / "val_src", frames or worlds.VAL_FRAMES, **at)
+    test = worlds.write_test(root / "test_src", frames, **at)
     options = IngestOptions(
         max_samples_per_shard=32,
         val_fraction=0.0,

@@ -62,17 +62,17 @@ def world_config(paths: tuple[str, ...], seed: int, count: int, frames: int, sta
                        kitti_start=start)  # fmt: skip
 
 
-def write_train(root: Path, worlds: int = TRAIN_WORLDS, frames: int = TRAIN_FRAMES,
-                size: tuple[int, int] = (SIZE, SIZE)) -> WorldSet:  # fmt: skip
-    """The training worlds at ``size`` (width, height), as every writer here takes it."""
-    config = world_config(TRAIN_PATHS, TRAIN_SEED, worlds, frames, 0, *size)
+def write_train(root: Path, worlds: int = TRAIN_WORLDS, frames: int = TRAIN_FRAMES, *,
+                width: int = SIZE, height: int = SIZE) -> WorldSet:  # fmt: skip
+    """The training worlds at ``width`` x ``height``, as every writer here takes it."""
+    config = world_config(TRAIN_PATHS, TRAIN_SEED, worlds, frames, 0, width, height)
     write_dataset(config, "kitti", root, workers=2)
     return WorldSet(root, tuple(f"{i:02d}" for i in range(worlds)))
 
 
-def write_val(root: Path, frames: int = VAL_FRAMES, size: tuple[int, int] = (SIZE, SIZE)
+def write_val(root: Path, frames: int = VAL_FRAMES, *, width: int = SIZE, height: int = SIZE
               ) -> WorldSet:  # fmt: skip
-    config = world_config(VAL_PATHS, VAL_SEED, len(VAL_PATHS), frames, 0, *size)
+    config = world_config(VAL_PATHS, VAL_SEED, len(VAL_PATHS), frames, 0, width, height)
     write_dataset(config, "kitti", root, workers=2)
     return WorldSet(root, tuple(f"{i:02d}" for i in range(len(VAL_PATHS))))
 
@@ -82,7 +82,7 @@ def test_world_name(path: str, seed: int) -> str:
     return f"{path}-s{seed}"
 
 
-def write_test(root: Path, frames: int | None = None, size: tuple[int, int] = (SIZE, SIZE)
+def write_test(root: Path, frames: int | None = None, *, width: int = SIZE, height: int = SIZE
                ) -> WorldSet:  # fmt: skip
     """The eight test worlds in one ``kitti``-layout root, named by ``test_world_name``
     (``frames`` shortens every world, for ``--quick``)."""
@@ -91,7 +91,7 @@ def write_test(root: Path, frames: int | None = None, size: tuple[int, int] = (S
         for group in TEST_GROUPS:
             part = root / f"part-s{seed}-{group.start}-{'-'.join(group.paths)}"
             config = world_config(group.paths, seed, len(group.paths), frames or group.frames,
-                                  group.start, *size)  # fmt: skip
+                                  group.start, width, height)  # fmt: skip
             write_dataset(config, "kitti", part, workers=2)
             for index, path in enumerate(group.paths):
                 name = test_world_name(path, seed)

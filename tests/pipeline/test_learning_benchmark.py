@@ -218,8 +218,8 @@ def test_the_worlds_follow_the_arms_input_size_and_arms_must_agree_on_it() -> No
 
 
 def test_every_set_is_written_at_the_size_asked_for(tmp_path: Path) -> None:
-    val = write_val(tmp_path / "val", 2, (32, 16))
-    test = write_test(tmp_path / "test", 2, (32, 16))
+    val = write_val(tmp_path / "val", 2, width=32, height=16)
+    test = write_test(tmp_path / "test", 2, width=32, height=16)
     for world_set in (val, test):
         for name in world_set.names:
             image = cv2.imread(str(world_set.root / "sequences" / name / "image_2" / "000001.png"))
