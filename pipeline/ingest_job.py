@@ -332,7 +332,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_mlflow:
         # Imported here: Ray workers import this module to unpickle _ingest_one and need no
         # mlflow; --no-mlflow never loads it either.
-        from pipeline import tracking
+        from pipeline import ingest_tracking, tracking
 
         try:
             tracking_uri = tracking.resolve_tracking_uri(args.mlflow_uri)
@@ -371,7 +371,7 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     if tracking_uri is not None:
-        run_id = tracking.log_ingest_run(
+        run_id = ingest_tracking.log_ingest_run(
             summary,
             f"{out.rstrip('/')}/{MANIFEST_FILE}",
             out,

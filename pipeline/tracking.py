@@ -1,8 +1,9 @@
-"""mlflow tracking: store resolution, one-time store setup, a single-writer run API, ingest runs.
+"""mlflow tracking: store resolution, one-time store setup, a single-writer run API.
 
 This is the only module that imports mlflow (``tests/test_layering.py``). Jobs resolve the
 tracking URI on the driver, call :func:`init_store` before any Ray worker starts, and log
-through a :class:`Tracker` (or a :class:`NullTracker` for ``--no-mlflow``).
+through a :class:`Tracker` (or a :class:`NullTracker` for ``--no-mlflow``); an ingest's run
+is logged by ``pipeline.ingest_tracking``.
 
 The embedded default store is an absolute sqlite database under ``<repo>/data/mlflow/``
 (git-ignored), with artifacts beside it. Never ``./mlruns``: the file store raises in
@@ -12,14 +13,12 @@ temporary in a Ray job (docs/ecosystem.md #25).
 
 from __future__ import annotations
 
-import tempfile
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
-import pyarrow.fs as pafs
 from mlflow.data.dataset_source_registry import resolve_dataset_source
 from mlflow.data.meta_dataset import MetaDataset
 from mlflow.entities import DatasetInput, InputTag, Metric, Param, RunTag
@@ -59,8 +58,6 @@ RUN_FINISHED, RUN_FAILED, RUN_RUNNING, RUN_KILLED = "FINISHED", "FAILED", "RUNNI
 DATASET_CONTEXT_TAG = "mlflow.data.context"  # what mlflow.log_input(context=...) sets
 INGEST_CONTEXT = "ingest"
 SYSTEM_METRICS_INTERVAL_S = 10.0  # mlflow's default sampling interval
-SUMMARY_FILE = "summary.json"  # ingest.manifest.SUMMARY_FILE (pipeline may not import it)
-INGEST_COUNTS = ("frames", "kept", "redundant", "rejected", "samples")
 
 
 # --- store resolution and setup ------------------------------------------------------------
@@ -441,78 +438,3 @@ class NullTracker:
 
     def end(self, status: str = RUN_FINISHED) -> None:
         return None
-
-
-# --- ingest --------------------------------------------------------------------------------
-
-
-def ingest_metrics(summary: Mapping[str, Any]) -> dict[str, float]:
-    """Counts, the overall keep ratio, ``keep_ratio/<session>`` and ``samples/<split>``."""
-    metrics = {name: float(summary[name]) for name in INGEST_COUNTS}
-    usable = summary["frames"] - summary["rejected"]
-    # Same definition as the per-session ratio in ingest.manifest: kept / non-rejected.
-    metrics["keep_ratio"] = summary["kept"] / usable if usable else 0.0
-    for group, values in (
-        ("keep_ratio", {name: s["keep_ratio"] for name, s in summary["sessions"].items()}),
-        ("samples", summary.get("samples_per_split", {})),
-    ):
-        for name, value in values.items():
-            key = f"{group}/{_component(name)}"
-            if key in metrics:  # two names that sanitise alike: keep both apart
-                key = f"{key}-{len(metrics)}"
-            metrics[key] = float(value)
-    return metrics
-
-
-def _join(root: str, name: str) -> str:
-    return f"{root.rstrip('/')}/{name}"
-
-
-def _copy_local(location: str, folder: Path) -> Path:
-    """Copy a file named by a local path or a pyarrow.fs URI into ``folder``."""
-    fs, path = pafs.FileSystem.from_uri(location)
-    target = folder / Path(path).name
-    with fs.open_input_stream(path) as source, target.open("wb") as sink:
-        sink.write(source.read())
-    return target
-
-
-def log_ingest_run(
-    summary: dict[str, Any],
-    manifest_path_or_uri: str,
-    out: str,
-    *,
-    uri: str,
-    experiment: str = "ingest",
-) -> str:
-    """Log one ingest as a finished run; return its id.
-
-    Params: ``summary["parameters"]`` flattened. Metrics: see :func:`ingest_metrics`. Tags:
-    ``dataset_digest``, ``schema_version``, ``shards_root``. Artifacts: ``summary.json`` (read
-    from ``out``) and the manifest, local paths or URIs alike (read through ``pyarrow.fs``).
-    Input dataset: ``out`` with the digest.
-    """
-    tracker = Tracker(uri)
-    digest = summary["digest"]
-    tracker.start(
-        experiment,
-        run_name=f"ingest-{digest[:12]}",
-        tags={
-            "dataset_digest": digest,
-            "schema_version": summary["schema_version"],
-            "shards_root": out,
-        },
-    )
-    try:
-        tracker.log_params(summary["parameters"])
-        tracker.log_metrics(ingest_metrics(summary), step=0)
-        with tempfile.TemporaryDirectory(prefix="ingest-artifacts-") as folder:
-            for location in (_join(out, SUMMARY_FILE), manifest_path_or_uri):
-                tracker.log_artifact(_copy_local(location, Path(folder)))
-        tracker.log_dataset(out, name=Path(out.rstrip("/")).name or out, digest=digest)
-    except BaseException:
-        tracker.end(RUN_FAILED)
-        raise
-    run_id = tracker._run()
-    tracker.end(RUN_FINISHED)
-    return run_id

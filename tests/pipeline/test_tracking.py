@@ -14,7 +14,7 @@ import pytest
 from helpers import free_port
 from mlflow.tracking import MlflowClient
 
-from pipeline import tracking
+from pipeline import ingest_tracking, tracking
 from pipeline.tracking import NullTracker, Tracker
 
 
@@ -185,14 +185,14 @@ def make_ingest_output(out: Path) -> dict:
         },
         "digest": "ab" * 32,
     }
-    (out / tracking.SUMMARY_FILE).write_text(json.dumps(summary))
+    (out / ingest_tracking.SUMMARY_FILE).write_text(json.dumps(summary))
     return summary
 
 
 def test_log_ingest_run(uri: str, tmp_path: Path) -> None:
     out = tmp_path / "out"
     summary = make_ingest_output(out)
-    run_id = tracking.log_ingest_run(summary, str(out / "m.parquet"), str(out), uri=uri)
+    run_id = ingest_tracking.log_ingest_run(summary, str(out / "m.parquet"), str(out), uri=uri)
 
     client = MlflowClient(uri)
     run = client.get_run(run_id)
@@ -227,7 +227,9 @@ def test_log_ingest_run_reads_uris_through_pyarrow_fs(uri: str, tmp_path: Path) 
     out = tmp_path / "out"
     summary = make_ingest_output(out)
     root = out.as_uri()
-    run_id = tracking.log_ingest_run(summary, f"{root}/m.parquet", root, uri=uri, experiment="e2")
+    run_id = ingest_tracking.log_ingest_run(
+        summary, f"{root}/m.parquet", root, uri=uri, experiment="e2"
+    )
     assert {a.path for a in MlflowClient(uri).list_artifacts(run_id)} == {
         "m.parquet",
         "summary.json",
@@ -238,7 +240,7 @@ def test_failed_ingest_logging_marks_the_run_failed(uri: str, tmp_path: Path) ->
     out = tmp_path / "out"
     summary = make_ingest_output(out)
     with pytest.raises(FileNotFoundError):
-        tracking.log_ingest_run(summary, str(out / "missing.parquet"), str(out), uri=uri)
+        ingest_tracking.log_ingest_run(summary, str(out / "missing.parquet"), str(out), uri=uri)
     (run,) = MlflowClient(uri).search_runs([tracking.get_or_create_experiment("ingest", uri)])
     assert run.info.status == "FAILED"
 
