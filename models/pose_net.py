@@ -100,8 +100,17 @@ def _tower_layers(
     return nn.Sequential(*layers), in_ch
 
 
+def stacked_pair(first: torch.Tensor, second: torch.Tensor, pair_input: PairInput,
+                 difference_gain: float) -> torch.Tensor:  # fmt: skip
+    """A stacked tower's input (B, 2C, H, W) from two frames (B, C, H, W): ``pair_input``."""
+    if pair_input == "difference":
+        second = difference_gain * (second - first)
+    return torch.cat([first, second], dim=1)
+
+
 class PoseTower(nn.Module):
-    """7 stride-2 convs; returns the (B, C, h, w) feature map before the prediction conv."""
+    """7 stride-2 convs on the stacked pair (``stacked_pair``); returns the (B, C, h, w)
+    feature map before the prediction conv."""
 
     def __init__(
         self,
@@ -110,15 +119,24 @@ class PoseTower(nn.Module):
         width_mult: float,
         group_norm: bool,
         group_norm_groups: int = GROUP_NORM_GROUPS,
+        pair_input: PairInput = "frames",
+        difference_gain: float = 1.0,
     ) -> None:
         super().__init__()
         self.layers, self.out_channels = _tower_layers(
             in_channels, 0, len(TOWER_WIDTHS), width_mult=width_mult, group_norm=group_norm,
             group_norm_groups=group_norm_groups,
         )  # fmt: skip
+        self.pair_input: PairInput = pair_input
+        self.difference_gain = difference_gain
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.layers(x)
+    @property
+    def input_layer(self) -> nn.Module:
+        return self.layers[0]
+
+    def forward(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+        """(B, C/2, H, W) frames -> (B, C, h, w) feature map before the prediction conv."""
+        return self.layers(stacked_pair(first, second, self.pair_input, self.difference_gain))
 
 
 def local_correlation(a: torch.Tensor, b: torch.Tensor, max_displacement: int) -> torch.Tensor:
@@ -186,6 +204,10 @@ class CorrelationTower(nn.Module):
             costs + features, split, len(TOWER_WIDTHS), **norm
         )
 
+    @property
+    def input_layer(self) -> nn.Module:
+        return self.encoder[0]
+
     def forward(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) frames -> (B, C, h, w) feature map before the prediction conv."""
         a, b = self.encoder(first), self.encoder(second)
@@ -237,11 +259,10 @@ class PoseNet(nn.Module):
             raise ValueError("group_norm_groups must be >= 1 and difference_gain > 0")
         self.two_stream = two_stream
         self.fusion = fusion
-        self.pair_input: PairInput = pair_input
-        self.difference_gain = difference_gain
         norm = {"group_norm": group_norm, "group_norm_groups": group_norm_groups}
+        pair = {"pair_input": pair_input, "difference_gain": difference_gain}
         self.rgb_tower: PoseTower | CorrelationTower = (
-            PoseTower(RGB_PAIR_CHANNELS, width_mult=width_mult, **norm)
+            PoseTower(RGB_PAIR_CHANNELS, width_mult=width_mult, **norm, **pair)
             if rgb_tower == "paper"
             else CorrelationTower(width_mult=width_mult, **norm)
         )
@@ -249,7 +270,7 @@ class PoseNet(nn.Module):
         depth_norm = {**norm, "group_norm": group_norm if depth_group_norm is None
                       else depth_group_norm}  # fmt: skip
         self.depth_tower = (
-            PoseTower(DEPTH_PAIR_CHANNELS, width_mult=width_mult, **depth_norm)
+            PoseTower(DEPTH_PAIR_CHANNELS, width_mult=width_mult, **depth_norm, **pair)
             if two_stream
             else None
         )
@@ -272,19 +293,10 @@ class PoseNet(nn.Module):
         when some gradient reaches this layer: all-zero gradient here means a layer further
         in has every ReLU off for every sample (a "dead" tower whose output is a constant).
         """
-        rgb = self.rgb_tower
-        layers: dict[str, nn.Module] = {
-            "rgb": rgb.encoder[0] if isinstance(rgb, CorrelationTower) else rgb.layers[0]
-        }
+        layers: dict[str, nn.Module] = {"rgb": self.rgb_tower.input_layer}
         if self.depth_tower is not None:
-            layers["depth"] = self.depth_tower.layers[0]
+            layers["depth"] = self.depth_tower.input_layer
         return layers
-
-    def pair(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
-        """A tower's input (B, 2C, H, W) from two frames (B, C, H, W): ``pair_input``."""
-        if self.pair_input == "difference":
-            second = self.difference_gain * (second - first)
-        return torch.cat([first, second], dim=1)
 
     def forward(
         self,
@@ -302,16 +314,12 @@ class PoseNet(nn.Module):
         Returns:
             (B, 6) pose vector of ``T_second_first``, ``[tx, ty, tz, rx, ry, rz]``.
         """
-        rgb_features = (
-            self.rgb_tower(rgb_first, rgb_second)
-            if isinstance(self.rgb_tower, CorrelationTower)
-            else self.rgb_tower(self.pair(rgb_first, rgb_second))
-        )
+        rgb_features = self.rgb_tower(rgb_first, rgb_second)
         if self.depth_tower is None:
             return _predict(self.rgb_head, rgb_features)
         if depth_first is None or depth_second is None:
             raise ValueError("the two-stream pose net needs depth for both frames")
-        depth_features = self.depth_tower(self.pair(depth_first, depth_second))
+        depth_features = self.depth_tower(depth_first, depth_second)
         if self.fusion == "concat":
             return _predict(self.rgb_head, torch.cat([rgb_features, depth_features], dim=1))
         assert self.depth_head is not None
