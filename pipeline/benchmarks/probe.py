@@ -33,6 +33,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -87,16 +88,15 @@ def render_worlds(paths: tuple[str, ...], seed: int, count: int, frames: int,
     config = world_config(paths, seed, count, frames, width=width, height=height)
     if cache.is_file():
         data = np.load(cache)
-        return [_world(data[f"jpeg{i}"], data[f"depth{i}"], data[f"poses{i}"], data["K"])
+        return [_world(_jpegs(data, i), data[f"depth{i}"], data[f"poses{i}"], data["K"])
                 for i in range(count)]  # fmt: skip
     arrays: dict[str, np.ndarray] = {}
     for i in range(count):
         sequence = make_sequence(config, i)
         rendered = list(render_sequence(sequence))
         encoded = [_encode(frame.rgb) for frame in rendered]
-        lengths = np.array([len(b) for b in encoded])
-        arrays[f"jpeg{i}"] = np.concatenate([np.cumsum(lengths), np.frombuffer(b"".join(encoded),
-                                             np.uint8).astype(np.int64)])  # fmt: skip
+        arrays[f"jpeg_ends{i}"] = np.cumsum([len(b) for b in encoded])
+        arrays[f"jpeg{i}"] = np.frombuffer(b"".join(encoded), np.uint8)
         arrays[f"depth{i}"] = np.stack([frame.depth for frame in rendered]).astype(np.float32)
         arrays[f"poses{i}"] = sequence.path.poses
         arrays["K"] = sequence.camera.K
@@ -123,11 +123,20 @@ def _encode(rgb: np.ndarray) -> bytes:
     return data.tobytes()
 
 
-def _world(packed: np.ndarray, depth: np.ndarray, poses: np.ndarray, K: np.ndarray) -> World:
-    count = len(poses)
-    ends, payload = packed[:count], packed[count:].astype(np.uint8).tobytes()
+def _jpegs(data: Mapping[str, np.ndarray], i: int) -> list[bytes]:
+    """World i's JPEG files from a cache: its bytes (uint8) and where each file ends; caches
+    written before kept both in one int64 array, the ends first (one per frame)."""
+    if f"jpeg_ends{i}" in data:
+        ends, payload = data[f"jpeg_ends{i}"], data[f"jpeg{i}"].tobytes()
+    else:
+        packed = data[f"jpeg{i}"]
+        count = len(data[f"poses{i}"])
+        ends, payload = packed[:count], packed[count:].astype(np.uint8).tobytes()
     starts = np.concatenate([[0], ends[:-1]])
-    jpegs = [payload[a:b] for a, b in zip(starts, ends, strict=True)]
+    return [payload[a:b] for a, b in zip(starts, ends, strict=True)]
+
+
+def _world(jpegs: list[bytes], depth: np.ndarray, poses: np.ndarray, K: np.ndarray) -> World:
     frames = np.stack([cv2.cvtColor(cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR),
                                     cv2.COLOR_BGR2RGB) for j in jpegs])  # fmt: skip
     return World(frames, jpegs, depth, poses, K.astype(np.float32))
