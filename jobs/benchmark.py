@@ -126,6 +126,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="config override for every run alike (repeatable)",
     )
+    learning.add_argument(
+        "--lr-step-share",
+        type=float,
+        default=0.4,
+        metavar="SHARE",
+        help="the learning rate is multiplied by optim.lr_gamma every this share of each run "
+        "(0.8: once, late in the run)",
+    )
     for p in (model, synth, metrics, dedup, ingest, loader, train, infer, learning, scale, gpu):
         p.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
@@ -149,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             command=command,
             code=code_at_start,
             write=not args.no_write,
+            lr_step_share=args.lr_step_share,
         )
     else:
         title, body = run_benchmark(args)

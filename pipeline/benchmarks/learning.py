@@ -3,6 +3,7 @@
     python jobs/benchmark.py learning [--quick] [--steps N] [--seeds 1,2] [--arm-steps N]
                                       [--sweep-steps N] [--train-worlds N] [--set KEY=VALUE]
                                       [--main-run SEED=ID ...] [--reuse ARM=ID ...]
+                                      [--lr-step-share SHARE]
 
 Data (generated, nothing downloaded; ``learning_worlds``): 48 training worlds on KITTI paths,
 3 validation worlds for choosing settings (``python jobs/benchmark.py probe`` scores on them), and 8
@@ -44,6 +45,7 @@ from pipeline.benchmarks.learning_report import (
 )
 from pipeline.benchmarks.learning_runs import (
     EXPERIMENTS,
+    LR_STEP_SHARE,
     MAIN_CONFIG,
     Arm,
     ArmRun,
@@ -96,15 +98,18 @@ def make_data(root: Path, quick: bool, train_worlds: int, size: tuple[int, int]
 
 
 def arms_to_run(seeds: tuple[int, ...], arm_steps: int, sweep_steps: int,
-                overrides: tuple[str, ...]) -> list[tuple[Arm, int, int, bool]]:  # fmt: skip
+                overrides: tuple[str, ...], lr_step_share: float = LR_STEP_SHARE
+                ) -> list[tuple[Arm, int, int, bool]]:  # fmt: skip
     """(arm, seed, steps or 0 for the main budget, main?) for every run of the invocation."""
-    runs = [(Arm(MAIN, (MAIN_CONFIG,), (*overrides, f"seed={seed}")), seed, 0, True)
+    share = {"lr_step_share": lr_step_share}
+    runs = [(Arm(MAIN, (MAIN_CONFIG,), (*overrides, f"seed={seed}"), **share), seed, 0, True)
             for seed in seeds]  # fmt: skip
     first = seeds[0]
     for table, budget in ((ABLATION, arm_steps), (SWEEP, sweep_steps)):
         if budget > 0:
-            runs += [(Arm(name, (MAIN_CONFIG, EXPERIMENTS / file), (*overrides, f"seed={first}")),
-                      first, budget, False) for name, file in table.items()]  # fmt: skip
+            runs += [(Arm(name, (MAIN_CONFIG, EXPERIMENTS / file), (*overrides, f"seed={first}"),
+                          **share), first, budget, False)
+                     for name, file in table.items()]  # fmt: skip
     return runs
 
 
@@ -132,12 +137,17 @@ def benchmark_learning(
     command: str = "",
     code: str = "",
     write: bool = True,
+    lr_step_share: float = LR_STEP_SHARE,
 ) -> str:
     """Train, score and tabulate; returns the Markdown section (and writes the JSON and the
     figure). ``main_runs`` (seed -> mlflow run id) and ``reuse`` (arm name -> run id) score
     earlier runs instead of training them again; a reused run must have been trained with
     the configuration this invocation would train it with. ``write`` False (``--no-write``)
-    leaves ``docs/`` alone: the figure and the JSON go to the mlflow summary run only."""
+    leaves ``docs/`` alone: the figure and the JSON go to the mlflow summary run only.
+    ``lr_step_share``: the learning rate steps every this share of each run (by
+    ``optim.lr_gamma``)."""
+    if not 0 < lr_step_share <= 1:
+        raise ValueError(f"lr_step_share must be in (0, 1], got {lr_step_share}")
     seeds = seeds or (1,)
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds repeat: {list(seeds)}")
@@ -151,7 +161,7 @@ def benchmark_learning(
         main_runs[seeds[0]] = main_runs.pop(None)
     main_steps = steps or (60 if quick else MAIN_STEPS)
     arm_steps = (40 if quick else 3000) if arm_steps is None else arm_steps
-    planned = arms_to_run(seeds, arm_steps, sweep_steps, overrides)
+    planned = arms_to_run(seeds, arm_steps, sweep_steps, overrides, lr_step_share)
     size = input_size([arm for arm, *_ in planned])
     uri = tracking.resolve_tracking_uri(None)
     tracking.init_store(uri)
@@ -174,7 +184,8 @@ def benchmark_learning(
         baselines = score_baselines(data["test"])
         val_baselines = score_baselines(data["val"])
     minutes = (time.monotonic() - started) / 60
-    table = report(scored, baselines, val_baselines, main_steps, minutes, quick, overrides)
+    table = report(scored, baselines, val_baselines, main_steps, minutes, quick, overrides,
+                   lr_step_share)  # fmt: skip
     runs = list({s.run.run_id: s.run for s in scored}.values())
     with tempfile.TemporaryDirectory() as folder:
         results = RESULTS_JSON if write else Path(folder, RESULTS_JSON.name)
@@ -187,14 +198,16 @@ def benchmark_learning(
 
 
 def report(scored: list[Scored], baselines: dict, val_baselines: dict, main_steps: int,
-           minutes: float, quick: bool, overrides: tuple[str, ...]) -> str:  # fmt: skip
+           minutes: float, quick: bool, overrides: tuple[str, ...],
+           lr_step_share: float = LR_STEP_SHARE) -> str:  # fmt: skip
     straight, val_straight = baselines["straight_ahead"], val_baselines["straight_ahead"]
     mains = [s for s in scored if s.main]
     cfg = resolved(Arm(MAIN, (MAIN_CONFIG,), overrides))
     lines = [
         f"Main arm: `infra/experiments/{MAIN_CONFIG.name}` on the `cpu` preset"
         + "".join(f", `--set {o}`" for o in overrides)
-        + f" (learning rate {lr_schedule_text(cfg.optim.lr_gamma)}), {main_steps} steps per seed"
+        + f" (learning rate {lr_schedule_text(cfg.optim.lr_gamma, lr_step_share)}), {main_steps}"
+        f" steps per seed"
         f" ({', '.join(str(s.seed) for s in mains)}); 2 Ray Train workers, batch "
         f"{cfg.optim.batch_size}, {cfg.data.width}x{cfg.data.height}; training shards with "
         f"snippets at strides {', '.join(map(str, SNIPPET_STRIDES))}; {minutes:.0f} min in all"

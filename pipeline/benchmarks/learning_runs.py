@@ -40,6 +40,7 @@ class Arm:
     name: str
     configs: tuple[Path, ...]
     overrides: tuple[str, ...] = ()  # --set, after the files (the seed, a command's --set)
+    lr_step_share: float = LR_STEP_SHARE  # the learning rate steps every this share of a run
 
 
 @dataclass(frozen=True)
@@ -71,21 +72,23 @@ def schedule_overrides(arm: Arm, steps: int, shards: Path) -> list[str]:
     """The checkpoint (validation) interval and the learning-rate steps of a run of ``steps``.
 
     ``--max-steps`` cuts the preset's epochs short, so the preset's StepLR (every 8 of 20
-    epochs) would never act within a budget of a few epochs; the rate steps at 40 % and 80 %
-    of every run instead, the paper's shape (constant with ``optim.lr_gamma = 1``).
+    epochs) would never act within a budget of a few epochs; the rate steps every
+    ``arm.lr_step_share`` of the run instead: at 40 % and 80 % by default, the paper's shape
+    (constant with ``optim.lr_gamma = 1``).
     """
     per_epoch = epoch_steps(shards, workers=WORKERS, batch_size=resolved(arm).optim.batch_size)
     return [
         f"schedule.checkpoint_every={max(steps // CURVE_POINTS, 1)}",
-        f"optim.lr_step_epochs={LR_STEP_SHARE * steps / per_epoch!r}",
+        f"optim.lr_step_epochs={arm.lr_step_share * steps / per_epoch!r}",
     ]
 
 
-def lr_schedule_text(gamma: float) -> str:
+def lr_schedule_text(gamma: float, step_share: float = LR_STEP_SHARE) -> str:
     """The learning-rate schedule ``schedule_overrides`` gives a run, in words."""
-    if gamma == 1:
+    shares = [step_share * k for k in range(1, int(1 / step_share) + 1) if step_share * k < 1]
+    if gamma == 1 or not shares:
         return "constant"
-    steps = " and ".join(f"{share * 100:.0f} %" for share in (LR_STEP_SHARE, 2 * LR_STEP_SHARE))
+    steps = " and ".join(f"{share * 100:.0f} %" for share in shares)
     return ("halved" if gamma == 0.5 else f"times {gamma:g}") + f" at {steps} of each run"
 
 

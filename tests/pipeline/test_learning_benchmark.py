@@ -81,6 +81,7 @@ def test_flat_depth_verdict_names_the_runs_whose_last_validation_is_flat(tmp_pat
         ({"reuse": {"RGB only": "0123"}}, r"no arm named \['RGB only'\]"),
         ({"seeds": (1, 1)}, "seeds repeat"),
         ({"seeds": (1, 2), "main_runs": {3: "0123"}}, r"--main-run for seeds not in --seeds"),
+        ({"lr_step_share": 0.0}, r"lr_step_share must be in \(0, 1\]"),
     ],
 )
 def test_contradictory_options_fail_before_any_work(kwargs: dict, message: str) -> None:
@@ -92,6 +93,8 @@ def test_the_stated_schedule_follows_the_configured_rate_factor() -> None:
     assert lr_schedule_text(0.5) == "halved at 40 % and 80 % of each run"
     assert lr_schedule_text(1.0) == "constant"
     assert lr_schedule_text(0.1) == "times 0.1 at 40 % and 80 % of each run"
+    assert lr_schedule_text(0.5, 0.8) == "halved at 80 % of each run"
+    assert lr_schedule_text(0.5, 1.0) == "constant"  # a step at the very end acts on nothing
 
 
 def test_seed_and_main_run_options() -> None:
