@@ -141,9 +141,13 @@ class SfMModel(nn.Module):
             max_depth=self.depth.max_depth,
         )
 
+    def depth_from_disp(self, disp: torch.Tensor) -> torch.Tensor:
+        """Sigmoid disparity (B, 1, H, W) -> depth in network units."""
+        return 1.0 / self.inv_depth(disp)
+
     def predict_depth(self, image: torch.Tensor) -> torch.Tensor:
         """Scale-0 depth (B, 1, H, W) of images (B, 3, H, W) in [0, 1]."""
-        return 1.0 / self.inv_depth(self.depth_net(image)[0])
+        return self.depth_from_disp(self.depth_net(image)[0])
 
     def depth_stream(self, disp: torch.Tensor | None) -> torch.Tensor | None:
         """The depth tower's input (B, 1, H, W) from a scale-0 sigmoid disparity, or None
@@ -330,7 +334,7 @@ class SfMModel(nn.Module):
         alone it would pull the scale down (docs/method.md a.7)."""
         T_static = pose_vec_to_transform(self._pose_vec(net_rgb, net_rgb, disp, disp, generator))
         warped, valid = warp_image(
-            rgb, 1.0 / self.inv_depth(disp), T_static, K,
+            rgb, self.depth_from_disp(disp), T_static, K,
             padding_mode=self.objective_spec.padding_mode,
         )  # fmt: skip
         return static_view_error(warped, rgb, valid, ssim_weight=self.objective_spec.ssim_weight)

@@ -145,7 +145,7 @@ def predict_sequence(
     for images in _chunks(frames, batch_size):
         disp = model.depth_net(images)[0] if needs_disp else None  # (B, 1, H, W)
         if on_depth is not None:
-            depth = (1.0 / model.inv_depth(disp))[:, 0].numpy()
+            depth = model.depth_from_disp(disp)[:, 0].numpy()
             for offset, frame_depth in enumerate(depth):
                 on_depth(done + offset, frame_depth)
         known = images if tail_images is None else torch.cat([tail_images, images])

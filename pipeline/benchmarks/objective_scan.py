@@ -130,7 +130,7 @@ def scan_model(model: SfMModel, worlds: list[World], every: int) -> dict:
             with torch.no_grad():
                 net_tgt, net_ctx = model.network_inputs(tgt, ctx, None)
                 disps, T_pred, _ = model.predict_geometry(net_tgt, net_ctx, None, None)
-                depth = 1.0 / model.inv_depth(disps[0])[0, 0]  # the scale-0 depth
+                depth = model.depth_from_disp(disps[0])[0, 0]  # the scale-0 depth
                 ratio = depth_scale(depth, world, t)
                 truth = scaled(true_vectors(world, t).float(), STEP, ratio)
                 pred = transform_to_pose_vec(T_pred[0])

@@ -219,7 +219,7 @@ def loss_scan(model, worlds: list[World]) -> dict[str, list[float]]:
             K = torch.from_numpy(world.K)[None]
             with torch.no_grad():
                 disps = model.depth_net(tgt)
-                ratio = depth_scale(1.0 / model.inv_depth(disps[0])[0, 0], world, t)
+                ratio = depth_scale(model.depth_from_disp(disps[0])[0, 0], world, t)
                 truth = true_context_motions(world, t).float()
                 for j, scale in enumerate(SCAN_SCALES):
                     T = truth.clone()
