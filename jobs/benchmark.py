@@ -36,6 +36,7 @@ import shlex
 from pipeline.benchmarks import run_benchmark
 from pipeline.benchmarks.common import (
     BENCHMARKS_MD,
+    LR_STEP_SHARE,
     code_line,
     main_run_entry,
     main_run_map,
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     learning.add_argument(
         "--lr-step-share",
         type=float,
-        default=0.4,
+        default=LR_STEP_SHARE,
         metavar="SHARE",
         help="the learning rate is multiplied by optim.lr_gamma every this share of each run "
         "(0.8: once, late in the run)",

@@ -30,6 +30,9 @@ REPO = Path(__file__).resolve().parents[2]
 BENCHMARKS_MD = REPO / "BENCHMARKS.md"
 HEADER = "# Benchmarks\n\nEvery section is written by `jobs/benchmark.py`; its command is given.\n"
 JPEG_QUALITY = 95
+# The learning benchmark's learning rate steps every this share of a run (paper: 80 of 200
+# epochs); here so that the command line's default and the benchmark's are one number.
+LR_STEP_SHARE = 0.4
 # A KITTI-like field of view for the benchmark's intrinsics (normalised as in monodepth2).
 FX_NORMALISED, FY_NORMALISED = 0.58, 1.92
 

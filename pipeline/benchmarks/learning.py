@@ -33,6 +33,7 @@ from ingest.run import ingest_sequential
 from ingest.session import IngestOptions
 from pipeline import tracking
 from pipeline.benchmarks import learning_worlds as worlds
+from pipeline.benchmarks.common import LR_STEP_SHARE
 from pipeline.benchmarks.learning_report import (
     HEADER,
     Scored,
@@ -45,7 +46,6 @@ from pipeline.benchmarks.learning_report import (
 )
 from pipeline.benchmarks.learning_runs import (
     EXPERIMENTS,
-    LR_STEP_SHARE,
     MAIN_CONFIG,
     Arm,
     ArmRun,
@@ -98,7 +98,7 @@ def make_data(root: Path, quick: bool, train_worlds: int, size: tuple[int, int]
 
 
 def arms_to_run(seeds: tuple[int, ...], arm_steps: int, sweep_steps: int,
-                overrides: tuple[str, ...], lr_step_share: float = LR_STEP_SHARE
+                overrides: tuple[str, ...], lr_step_share: float
                 ) -> list[tuple[Arm, int, int, bool]]:  # fmt: skip
     """(arm, seed, steps or 0 for the main budget, main?) for every run of the invocation."""
     share = {"lr_step_share": lr_step_share}
@@ -199,7 +199,7 @@ def benchmark_learning(
 
 def report(scored: list[Scored], baselines: dict, val_baselines: dict, main_steps: int,
            minutes: float, quick: bool, overrides: tuple[str, ...],
-           lr_step_share: float = LR_STEP_SHARE) -> str:  # fmt: skip
+           lr_step_share: float) -> str:  # fmt: skip
     straight, val_straight = baselines["straight_ahead"], val_baselines["straight_ahead"]
     mains = [s for s in scored if s.main]
     cfg = resolved(Arm(MAIN, (MAIN_CONFIG,), overrides))

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline import tracking
+from pipeline.benchmarks.common import LR_STEP_SHARE
 from pipeline.checkpoint import load_checkpoint
 from pipeline.config import TrainConfig, load_config, to_flat_dict
 from pipeline.dataset import batches_per_epoch
@@ -30,7 +31,6 @@ MAIN_CONFIG = EXPERIMENTS / "learning-main.toml"
 EXPERIMENT = "learning-benchmark"
 WORKERS = 2  # Ray Train workers of every run
 CURVE_POINTS = 10  # validations (checkpoints) per run
-LR_STEP_SHARE = 0.4  # the learning rate steps every 40 % of a run (paper: 80 of 200 epochs)
 
 
 @dataclass(frozen=True)
