@@ -2,7 +2,7 @@
 
     python jobs/benchmark.py probe --name NAME --steps 1500 [--set KEY=VALUE ...]
         [--config FILE.toml] [--stride 1|mix] [--snippet 3|5] [--seed 1] [--train-worlds 48]
-        [--eval-every 500] [--threads N] [--loss-scan]
+        [--eval-every 500] [--threads N] [--loss-scan] [--continue-from CHECKPOINT]
 
 For questions that a full learning-benchmark run (Ray, shards, 30+ minutes) answers too slowly:
 does a setting make the pose net compare its two frames, and how soon? It trains the ``cpu``
@@ -22,6 +22,10 @@ as KITTI's (twice the pixels per degree) at the pixel count of the ``cpu`` prese
 
 ``--stride mix`` draws, per sample, a context stride k of 1 or 2 frames ((t-k, t, t+k)), so
 that the first image of a pose pair no longer fixes the step (what the shards give is k = 1).
+
+``--continue-from CHECKPOINT`` goes on from a run's checkpoint (its trained weights, Adam's
+moments and its weight average) at the rates of this invocation's config, and scores the
+checkpoint first: what would a lower rate late in the run, or another setting, change.
 
 The result (config, every evaluation, wall time) is written to ``data/probe/NAME.json``.
 """
@@ -56,6 +60,7 @@ from pipeline.benchmarks.learning_worlds import (
 )
 from pipeline.benchmarks.world_truth import depth_scale, true_context_motions
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
+from pipeline.checkpoint import load_checkpoint, load_weights, restore_average
 from pipeline.config import load_config, to_flat_dict
 from pipeline.evaluation import EvalFrame, evaluate_sequence, score_trajectory
 from pipeline.metrics import STRAIGHT_AHEAD_STEP
@@ -272,11 +277,29 @@ def record_evaluation(record: dict, metrics: dict[str, float], *, step: int, sta
     (OUT / f"{record['name']}.json").write_text(json.dumps(record, indent=1, default=float))
 
 
+def continue_from(path: str, model, optimizer: torch.optim.Optimizer, average: WeightAverage
+                  ) -> None:  # fmt: skip
+    """Take up a run where its checkpoint left it: the trained weights, Adam's moments and the
+    weight average, but the learning rates of ``optimizer`` as built (so that a probe can ask
+    what a lower rate late in a run would do, against going on at the same rate). Build the
+    scheduler after this call: it takes its base rates from the groups."""
+    checkpoint = load_checkpoint(path)
+    load_weights(model, checkpoint, averaged=False)
+    rates = [group["lr"] for group in optimizer.param_groups]
+    optimizer.load_state_dict(checkpoint["optimizer"])
+    for group, rate in zip(optimizer.param_groups, rates, strict=True):
+        group["lr"] = group["initial_lr"] = rate
+    restore_average(checkpoint, average)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = probe_parser("benchmark probe", __doc__, steps=1500, threads=0)
     p.add_argument("--stride", choices=sorted(STRIDES), default="1")
     p.add_argument("--snippet", type=int, choices=sorted(SNIPPETS), default=3)
     p.add_argument("--loss-scan", action="store_true", help="at the end: loss vs step scale")
+    p.add_argument("--continue-from", metavar="CHECKPOINT", default="",
+                   help="go on from a run's checkpoint (weights, Adam moments, weight average) "
+                        "at this invocation's learning rates")  # fmt: skip
     args = p.parse_args(argv)
     tune_cpu_runtime()
     if args.threads:
@@ -290,15 +313,20 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(cfg.seed)
     model = build_sfm_model(cfg)
     optimizer = build_optimizer(cfg, model)
+    average = WeightAverage(model, cfg.optim.weight_average_decay)
+    if args.continue_from:
+        continue_from(args.continue_from, model, optimizer, average)
     samples = sum(len(w.frames) - 2 for w in train)
     scheduler = build_scheduler(cfg, optimizer, max(samples // cfg.optim.batch_size, 1))
-    average = WeightAverage(model, cfg.optim.weight_average_decay)
     generator = torch.Generator().manual_seed(cfg.seed * 7919)
     rng = np.random.default_rng(cfg.seed)
     strides = STRIDES[args.stride]
     record = {"name": args.name, "argv": argv or sys.argv[1:], "config": to_flat_dict(cfg),
               "evaluations": []}  # fmt: skip
     started, losses = time.monotonic(), []
+    if args.continue_from:  # where it starts from, on the same worlds
+        record_evaluation(record, evaluate(average.model, cfg, val), step=0, started=started,
+                          losses=[math.nan], shown=SHOWN)  # fmt: skip
     for step in range(1, args.steps + 1):
         batch = draw_batch(train, cfg.optim.batch_size, strides, rng, offsets)
         terms = train_step(model, optimizer, batch, generator=generator,

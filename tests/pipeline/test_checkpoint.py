@@ -161,3 +161,39 @@ def test_a_checkpoint_without_an_average_loads_its_trained_weights(tmp_path: Pat
     restore_average(checkpoint, average)  # nothing to continue: stays at the model's weights
     assert average.updates == 0
     assert_same_weights(average.model, model)
+
+
+def test_a_probe_continues_a_run_at_its_own_learning_rates(tmp_path: Path) -> None:
+    """benchmark probe --continue-from: the run's trained weights, Adam moments and weight
+    average, but the rates the probe was built with (its question is another rate)."""
+    from pipeline.benchmarks.probe import continue_from
+
+    torch.manual_seed(0)
+    cfg, model, optimizer, scheduler = setup()
+    average = WeightAverage(model, 0.9)
+    for _ in range(2):
+        train_step(model, optimizer, tiny_batch())
+        scheduler.step()
+        average.update(model)
+    save_checkpoint(tmp_path, model=model, optimizer=optimizer, scheduler=scheduler,
+                    state=TrainState(step=2), cfg=cfg, average=average)  # fmt: skip
+
+    low = load_config("cpu", overrides=[*OVERRIDES, "optim.lr_depth=1e-5", "optim.lr_pose=2e-6",
+                                         "optim.warmup_steps=0"])  # fmt: skip
+    model2 = build_sfm_model(low)
+    optimizer2 = build_optimizer(low, model2)
+    average2 = WeightAverage(model2, 0.9)
+    continue_from(str(tmp_path), model2, optimizer2, average2)
+    for a, b in zip(model.state_dict().values(), model2.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)
+    for a, b in zip(average.model.state_dict().values(), average2.model.state_dict().values(),
+                    strict=True):  # fmt: skip
+        torch.testing.assert_close(a, b)
+    assert average2.updates == 2
+    moments = [s["exp_avg"] for s in optimizer2.state.values()]
+    expected = [s["exp_avg"] for s in optimizer.state.values()]
+    assert len(moments) == len(expected) > 0
+    for a, b in zip(expected, moments, strict=True):
+        torch.testing.assert_close(a, b)
+    scheduler2 = build_scheduler(low, optimizer2, steps_per_epoch=1000)
+    assert scheduler2.get_last_lr() == pytest.approx([1e-5, 2e-6])  # depth, pose: not the run's
