@@ -202,34 +202,37 @@ def evaluate(model, cfg, worlds: list[World]) -> dict[str, float]:
     return pooled
 
 
-SCAN_SCALES = (0.5, 0.7, 0.85, 1.0, 1.2, 1.4, 2.0)
+SCAN_SCALES = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.4, 2.0)
 SCAN_EVERY = 5  # validation targets: every 5th frame
+SCAN_VARIANTS = {"as trained": (True, True), "no auto-mask": (False, True),
+                 "no minimum": (True, False), "neither": (False, False)}  # fmt: skip
 
 
-def loss_scan(model, worlds: list[World]) -> dict[str, list[float]]:
-    """The photometric loss of the model's own depth with the true motions, their
-    translation scaled by each of ``SCAN_SCALES`` around the truth (in the model's depth
-    units: the true step times median(predicted) / median(true depth)), under the objective
-    as trained and with the auto-mask or the per-pixel minimum turned off. How sharply the
-    loss rises away from 1 is how strongly self-supervision asks for the right step."""
+def loss_scan(model, worlds: list[World], stride: int = 1) -> dict[str, list[float]]:
+    """The photometric loss of the model's own depth with the true motions to the contexts
+    ``stride`` frames either side, their translation scaled by each of ``SCAN_SCALES`` around
+    the truth (in the model's depth units: the true step times median(predicted) /
+    median(true depth)), under the objective as trained and with the auto-mask or the
+    per-pixel minimum turned off. How sharply the loss rises away from 1 is how strongly
+    self-supervision asks for the right step; where it is lowest at stride 2 against stride 1
+    is the stride-2 ratio that the objective asks for with this depth."""
     model.eval()
-    variants = {"as trained": (True, True), "no auto-mask": (False, True),
-                "no minimum": (True, False), "neither": (False, False)}  # fmt: skip
-    totals = {name: np.zeros(len(SCAN_SCALES)) for name in variants}
+    totals = {name: np.zeros(len(SCAN_SCALES)) for name in SCAN_VARIANTS}
     count = 0
     for world in worlds:
         frames = torch.from_numpy(world.frames).movedim(-1, -3).float() / 255.0
-        for t in range(1, len(frames) - 1, SCAN_EVERY):
-            tgt, ctx = frames[t : t + 1], torch.stack([frames[t - 1], frames[t + 1]])[None]
+        for t in range(stride, len(frames) - stride, SCAN_EVERY):
+            tgt = frames[t : t + 1]
+            ctx = torch.stack([frames[t - stride], frames[t + stride]])[None]
             K = torch.from_numpy(world.K)[None]
             with torch.no_grad():
                 disps = model.depth_net(tgt)
                 ratio = depth_scale(model.depth_from_disp(disps[0])[0, 0], world, t)
-                truth = true_context_motions(world, t).float()
+                truth = true_context_motions(world, t, stride).float()
                 for j, scale in enumerate(SCAN_SCALES):
                     T = truth.clone()
                     T[:, :3, 3] *= ratio * scale
-                    for name, (automask, minimum) in variants.items():
+                    for name, (automask, minimum) in SCAN_VARIANTS.items():
                         model.objective_spec = model.objective_spec._replace(
                             automask=automask, min_over_sources=minimum
                         )
@@ -296,7 +299,8 @@ def main(argv: list[str] | None = None) -> int:
     p = probe_parser("benchmark probe", __doc__, steps=1500, threads=0)
     p.add_argument("--stride", choices=sorted(STRIDES), default="1")
     p.add_argument("--snippet", type=int, choices=sorted(SNIPPETS), default=3)
-    p.add_argument("--loss-scan", action="store_true", help="at the end: loss vs step scale")
+    p.add_argument("--loss-scan", action="store_true",
+                   help="at the end: loss vs step scale, contexts 1 and 2 frames away")  # fmt: skip
     p.add_argument("--continue-from", metavar="CHECKPOINT", default="",
                    help="go on from a run's checkpoint (weights, Adam moments, weight average) "
                         "at this invocation's learning rates")  # fmt: skip
@@ -338,11 +342,14 @@ def main(argv: list[str] | None = None) -> int:
             record_evaluation(record, evaluate(average.model, cfg, val), step=step,
                               started=started, losses=losses, shown=SHOWN)  # fmt: skip
     if args.loss_scan:
-        record["loss_scan"] = {"scales": SCAN_SCALES, **loss_scan(average.model, val)}
-        for name, values in record["loss_scan"].items():
-            if name != "scales":
+        record["loss_scan"] = {"scales": SCAN_SCALES}
+        for stride in (1, 2):
+            scan = loss_scan(average.model, val, stride)
+            record["loss_scan"][f"stride {stride}"] = scan
+            for name, values in scan.items():
                 rel = ", ".join(f"{s}: {v / values[SCAN_SCALES.index(1.0)]:.3f}"
                                 for s, v in zip(SCAN_SCALES, values, strict=True))  # fmt: skip
-                print(f"{args.name} loss scan, {name} (relative to the truth): {rel}", flush=True)
+                print(f"{args.name} loss scan, stride {stride}, {name} (relative to the "
+                      f"truth): {rel}", flush=True)  # fmt: skip
         (OUT / f"{args.name}.json").write_text(json.dumps(record, indent=1, default=float))
     return 0

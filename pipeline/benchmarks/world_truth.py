@@ -14,10 +14,11 @@ if TYPE_CHECKING:
     from pipeline.benchmarks.probe import World
 
 
-def true_context_motions(world: World, t: int) -> torch.Tensor:
-    """(2, 4, 4) float64 ``T_ctx_tgt`` for the contexts t-1 and t+1 of target t (metres)."""
+def true_context_motions(world: World, t: int, stride: int = 1) -> torch.Tensor:
+    """(2, 4, 4) float64 ``T_ctx_tgt`` for the contexts t-stride and t+stride of target t
+    (metres)."""
     poses = torch.from_numpy(world.poses).double()
-    return torch.stack([invert_transform(poses[c]) @ poses[t] for c in (t - 1, t + 1)])
+    return torch.stack([invert_transform(poses[c]) @ poses[t] for c in (t - stride, t + stride)])
 
 
 def depth_scale(depth: torch.Tensor, world: World, t: int) -> float:
