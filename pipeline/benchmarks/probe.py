@@ -1,8 +1,9 @@
 """A cheap learning probe: the project's model and training step, one process, in-memory worlds.
 
     python jobs/benchmark.py probe --name NAME --steps 1500 [--set KEY=VALUE ...]
-        [--config FILE.toml] [--stride 1|mix] [--snippet 3|5] [--seed 1] [--train-worlds 48]
-        [--eval-every 500] [--threads N] [--loss-scan] [--continue-from CHECKPOINT]
+        [--config FILE.toml] [--stride 1|mix|mostly-2] [--snippet 3|5] [--seed 1]
+        [--train-worlds 48] [--eval-every 500] [--threads N] [--loss-scan]
+        [--continue-from CHECKPOINT]
 
 For questions that a full learning-benchmark run (Ray, shards, 30+ minutes) answers too slowly:
 does a setting make the pose net compare its two frames, and how soon? It trains the ``cpu``
@@ -21,7 +22,8 @@ horizontal field of view: ``--set data.width=256 --set data.height=64`` probes a
 as KITTI's (twice the pixels per degree) at the pixel count of the ``cpu`` preset's 128x128.
 
 ``--stride mix`` draws, per sample, a context stride k of 1 or 2 frames ((t-k, t, t+k)), so
-that the first image of a pose pair no longer fixes the step (what the shards give is k = 1).
+that the first image of a pose pair no longer fixes the step (what the shards give is k = 1);
+``mostly-2`` draws k = 2 for three samples in four.
 
 ``--continue-from CHECKPOINT`` goes on from a run's checkpoint (its trained weights, Adam's
 moments and its weight average) at the rates of this invocation's config, and scores the
@@ -70,7 +72,9 @@ from pipeline.train_loop import train_step
 REPO = Path(__file__).resolve().parents[2]
 OUT = REPO / "data" / "probe"
 JPEG_QUALITY = 95
-STRIDES = {"1": (1,), "mix": (1, 2)}
+# Context strides a sample's k is drawn from, uniformly: "mostly-2" puts three in four samples
+# at k = 2 (more of the loss on the longer step, the stride-2 ratio's pressure).
+STRIDES = {"1": (1,), "mix": (1, 2), "mostly-2": (1, 2, 2, 2)}
 # Context offsets of a sample: the shards' (t-1, t, t+1), or SfMLearner's 5-frame snippet.
 SNIPPETS = {3: (-1, 1), 5: (-2, -1, 1, 2)}
 
