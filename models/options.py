@@ -71,7 +71,8 @@ class Pressures(NamedTuple):
     random yaw up to ``rotation_pair_max_deg`` (``models.sample_transforms.rotation_pairs``).
     ``composition_weight``: the motion predicted between the two contexts against the
     composition of the two predicted through the target (``models.pair_terms.composition_error``;
-    needs two contexts in time order). ``static_view_weight``: the target warped onto itself
+    needs two contexts in time order; ``composition_rotation``: with its rotation part).
+    ``static_view_weight``: the target warped onto itself
     with its depth and the motion predicted for it paired with itself, scored photometrically
     (``models.pair_terms.static_view_error``).
     """
@@ -82,6 +83,7 @@ class Pressures(NamedTuple):
     rotation_pair_weight: float = 0.0
     rotation_pair_max_deg: float = 3.0
     composition_weight: float = 0.0
+    composition_rotation: bool = True
     static_view_weight: float = 0.0
 
     @property

@@ -43,7 +43,9 @@ def rotation_pair_error(predicted_vec: torch.Tensor, true_vec: torch.Tensor) -> 
     return (predicted_vec[:, 3:] - true_vec[:, 3:]).abs().mean()
 
 
-def composition_error(predicted_vec: torch.Tensor, composed_vec: torch.Tensor) -> torch.Tensor:
+def composition_error(
+    predicted_vec: torch.Tensor, composed_vec: torch.Tensor, *, include_rotation: bool = True
+) -> torch.Tensor:
     """How far the pose net's motion between two frames is from the composition of its
     motions through a frame between them, scale-free.
 
@@ -58,10 +60,13 @@ def composition_error(predicted_vec: torch.Tensor, composed_vec: torch.Tensor) -
     Args:
         predicted_vec: (B, 6) pose vectors ``[tx, ty, tz, rx, ry, rz]`` of ``T_c1_c0``.
         composed_vec: (B, 6) pose vectors of the composed ``T_c1_t T_t_c0`` (detached here).
+        include_rotation: add the rotation's part. On turns of a tenth of a degree per frame
+            its denominator is tiny, so its gradient is large and noisy next to the
+            translation's (docs/research-notes.md); False scores the translation alone.
 
     Returns:
         Scalar: the mean absolute translation error over the batch's mean composed
-        translation length, plus the same for the rotation.
+        translation length, plus the same for the rotation when ``include_rotation``.
     """
     composed = composed_vec.detach()
     translation, rotation = (
@@ -69,7 +74,7 @@ def composition_error(predicted_vec: torch.Tensor, composed_vec: torch.Tensor) -
         / (composed[:, dof].norm(dim=-1).mean() + 1e-6)
         for dof in (slice(0, 3), slice(3, 6))
     )
-    return translation + rotation
+    return translation + rotation if include_rotation else translation
 
 
 def static_view_error(

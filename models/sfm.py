@@ -312,7 +312,11 @@ class SfMModel(nn.Module):
             # re-targeted samples alike, against its two motions through the target composed.
             predicted = self._pose_vec(net_ctx[:, 0], net_ctx[:, 1], *ctx_disps, generator)
             composed = T_ctx_tgt[:, 1] @ invert_transform(T_ctx_tgt[:, 0])  # T_c1_c0
-            error = composition_error(predicted, transform_to_pose_vec(composed))
+            error = composition_error(
+                predicted,
+                transform_to_pose_vec(composed),
+                include_rotation=self.pressures.composition_rotation,
+            )
             loss = loss._replace(
                 total=loss.total + self.pressures.composition_weight * error, composition=error
             )

@@ -82,6 +82,7 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
             rotation_pair_weight=loss.rotation_pair_weight,
             rotation_pair_max_deg=loss.rotation_pair_max_deg,
             composition_weight=loss.composition_weight,
+            composition_rotation=loss.composition_rotation,
             static_view_weight=loss.static_view_weight,
         ),
     )

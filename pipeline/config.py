@@ -86,6 +86,8 @@ class LossConfig:
     # between the two contexts against its two motions through the target composed (detached),
     # so that a pair twice as far apart must be answered with twice the step; 0: off.
     composition_weight: float = 0.0
+    # Whether that term scores the rotation too (false: the translation alone).
+    composition_rotation: bool = True
     # Weight of the static-view term (models.pair_terms.static_view_error): each target warped
     # onto itself with its depth and the motion predicted for it paired with itself, scored by
     # the photometric error without the auto-mask (the truth, the identity, scores 0); 0: off.

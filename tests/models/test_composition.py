@@ -28,6 +28,20 @@ def test_composition_error_is_zero_at_the_composition_and_scale_free() -> None:
     )
 
 
+def test_composition_error_without_rotation_scores_the_translation_alone() -> None:
+    composed = torch.tensor([[0.1, 0.0, -1.0, 0.0, 0.002, 0.0], [0.0, 0.1, -2.0, 0.001, 0.0, 0.0]])
+    predicted = composed.clone()
+    predicted[:, 4] += 0.01  # a turn error five times the turn: large in the rotation part
+    assert float(composition_error(predicted, composed)) > 1.0
+    assert float(composition_error(predicted, composed, include_rotation=False)) < 1e-9
+    predicted[:, 2] *= 0.5
+    lengths = composed[:, :3].norm(dim=-1).mean()
+    expected = (0.5 * composed[:, 2].abs()).mean() / lengths  # oracle: the translation part
+    torch.testing.assert_close(
+        composition_error(predicted, composed, include_rotation=False), expected, rtol=1e-5, atol=0
+    )
+
+
 def test_composition_error_never_moves_the_composed_motion() -> None:
     predicted = torch.randn(4, 6, requires_grad=True)
     composed = torch.randn(4, 6, requires_grad=True)
@@ -36,16 +50,17 @@ def test_composition_error_never_moves_the_composed_motion() -> None:
     assert predicted.grad is not None and predicted.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("two_stream", [True, False])
+@pytest.mark.parametrize(("two_stream", "rotation"), [(True, True), (False, True), (True, False)])
 def test_composition_term_scores_the_contexts_pair_against_its_composed_motion(
-    two_stream: bool,
+    two_stream: bool, rotation: bool
 ) -> None:
     sample = tiny_batch()
     tgt, ctx, K = sample["rgb_tgt"], sample["rgb_ctx"], sample["K"]
     B, _, _, H, W = ctx.shape
     stream = f"pose_net.two_stream={str(two_stream).lower()}"
+    term = ["loss.composition_weight=2.0", f"loss.composition_rotation={str(rotation).lower()}"]
     weighted, out, expected = training_twins(
-        quiet_config("loss.composition_weight=2.0", stream), quiet_config(stream), sample
+        quiet_config(*term, stream), quiet_config(stream), sample
     )
     error = out.loss.composition
     assert error is not None and float(error.detach()) > 0 and expected.loss.composition is None
@@ -61,7 +76,9 @@ def test_composition_term_scores_the_contexts_pair_against_its_composed_motion(
             disps = list(flat.reshape(B, 2, 1, H, W).unbind(dim=1))
     predicted = weighted._pose_vec(ctx[:, 0], ctx[:, 1], *disps, None)
     composed = out.T_ctx_tgt[:, 1] @ invert_transform(out.T_ctx_tgt[:, 0])
-    oracle = composition_error(predicted, transform_to_pose_vec(composed))
+    oracle = composition_error(
+        predicted, transform_to_pose_vec(composed), include_rotation=rotation
+    )
     torch.testing.assert_close(error, oracle, rtol=1e-5, atol=0)
 
     # Its gradient reaches the pose net through the long pair only: the same as the oracle's
@@ -70,7 +87,9 @@ def test_composition_term_scores_the_contexts_pair_against_its_composed_motion(
     error.backward()
     term_grads = [p.grad.clone() for p in weighted.pose_net.parameters() if p.grad is not None]
     weighted.zero_grad()
-    composition_error(predicted, transform_to_pose_vec(composed).detach()).backward()
+    composition_error(
+        predicted, transform_to_pose_vec(composed).detach(), include_rotation=rotation
+    ).backward()
     oracle_grads = [p.grad for p in weighted.pose_net.parameters() if p.grad is not None]
     assert len(term_grads) == len(oracle_grads) > 0
     for a, b in zip(term_grads, oracle_grads, strict=True):
