@@ -10,6 +10,7 @@
     python jobs/benchmark.py probe --name NAME --steps N [--set KEY=VALUE] ...   (no section)
     python jobs/benchmark.py tower-probe --name NAME [--set pose_net.KEY=VALUE] ... (no section)
     python jobs/benchmark.py objective-scan --name NAME [--checkpoint DIR] ...      (no section)
+    python jobs/benchmark.py tower-response --name NAME --checkpoint DIR ...       (no section)
 
 Each subcommand replaces its own section of BENCHMARKS.md (between ``<!-- bench:NAME -->``
 markers), so re-running one benchmark never loses another's numbers. Numbers that are
@@ -59,6 +60,10 @@ def main(argv: list[str] | None = None) -> int:
         from pipeline.benchmarks.objective_scan import main as objective_scan
 
         return objective_scan(argv[1:])
+    if argv[:1] == ["tower-response"]:  # each pose tower's answer against the stride: none
+        from pipeline.benchmarks.tower_response import main as tower_response
+
+        return tower_response(argv[1:])
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -314,22 +314,46 @@ class PoseNet(nn.Module):
         Returns:
             (B, 6) pose vector of ``T_second_first``, ``[tx, ty, tz, rx, ry, rz]``.
         """
-        rgb_features = self.rgb_tower(rgb_first, rgb_second)
-        if self.depth_tower is None:
-            return _predict(self.rgb_head, rgb_features)
+        if self.depth_tower is not None and self.fusion == "concat":
+            depth = self._depth_features(depth_first, depth_second)
+            rgb = self.rgb_tower(rgb_first, rgb_second)
+            return _predict(self.rgb_head, torch.cat([rgb, depth], dim=1))
+        towers = self.tower_predictions(rgb_first, rgb_second, depth_first, depth_second)
+        if self.fusion == "mean" and "depth" in towers:
+            return 0.5 * (towers["rgb"] + towers["depth"])
+        if self.fusion == "learned" and "depth" in towers:
+            assert self.fusion_logits is not None
+            weights = torch.softmax(self.fusion_logits, dim=0)  # (2,)
+            return weights[0] * towers["rgb"] + weights[1] * towers["depth"]
+        return towers["rgb"]
+
+    def tower_predictions(
+        self,
+        rgb_first: torch.Tensor,
+        rgb_second: torch.Tensor,
+        depth_first: torch.Tensor | None = None,
+        depth_second: torch.Tensor | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """Each tower's own (B, 6) pose vector before the fusion ("rgb", and "depth" when
+        two-stream; arguments as ``forward``), so that a diagnostic can ask which stream
+        carries the motion. ``fusion="concat"`` has no per-tower prediction."""
+        if self.depth_tower is not None and self.fusion == "concat":
+            raise ValueError("fusion 'concat' predicts from both towers' features at once")
+        towers = {"rgb": _predict(self.rgb_head, self.rgb_tower(rgb_first, rgb_second))}
+        if self.depth_tower is not None:
+            assert self.depth_head is not None
+            towers["depth"] = _predict(
+                self.depth_head, self._depth_features(depth_first, depth_second)
+            )
+        return towers
+
+    def _depth_features(
+        self, depth_first: torch.Tensor | None, depth_second: torch.Tensor | None
+    ) -> torch.Tensor:
+        assert self.depth_tower is not None
         if depth_first is None or depth_second is None:
             raise ValueError("the two-stream pose net needs depth for both frames")
-        depth_features = self.depth_tower(depth_first, depth_second)
-        if self.fusion == "concat":
-            return _predict(self.rgb_head, torch.cat([rgb_features, depth_features], dim=1))
-        assert self.depth_head is not None
-        pose_rgb = _predict(self.rgb_head, rgb_features)  # (B, 6)
-        pose_depth = _predict(self.depth_head, depth_features)  # (B, 6)
-        if self.fusion == "mean":
-            return 0.5 * (pose_rgb + pose_depth)
-        assert self.fusion_logits is not None
-        weights = torch.softmax(self.fusion_logits, dim=0)  # (2,)
-        return weights[0] * pose_rgb + weights[1] * pose_depth
+        return self.depth_tower(depth_first, depth_second)
 
 
 DepthInput = Literal["normalized_inv_depth", "sigmoid", "capped_depth"]

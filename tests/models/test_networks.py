@@ -121,6 +121,35 @@ def test_rgb_only_pose_net_has_no_depth_tower() -> None:
     assert names == {"rgb_tower", "rgb_head"}
 
 
+def test_tower_predictions_are_what_the_fusion_combines() -> None:
+    rgb_a, rgb_b = torch.rand(2, 3, 64, 64), torch.rand(2, 3, 64, 64)
+    depth_a, depth_b = torch.rand(2, 1, 64, 64), torch.rand(2, 1, 64, 64)
+    torch.manual_seed(0)
+    mean = PoseNet(two_stream=True, fusion="mean", width_mult=0.25)
+    learned = PoseNet(two_stream=True, fusion="learned", width_mult=0.25)
+    assert learned.fusion_logits is not None
+    with torch.no_grad():
+        learned.fusion_logits.copy_(torch.tensor([1.0, -1.0]))
+        towers = mean.tower_predictions(rgb_a, rgb_b, depth_a, depth_b)
+        assert set(towers) == {"rgb", "depth"}
+        assert not torch.allclose(towers["rgb"], towers["depth"])
+        # Oracle: the mean of the two towers' own vectors, and a softmax weighting of them.
+        fused = mean(rgb_a, rgb_b, depth_a, depth_b)
+        torch.testing.assert_close(fused, 0.5 * (towers["rgb"] + towers["depth"]))
+        own = learned.tower_predictions(rgb_a, rgb_b, depth_a, depth_b)
+        w = torch.softmax(torch.tensor([1.0, -1.0]), dim=0)
+        torch.testing.assert_close(
+            learned(rgb_a, rgb_b, depth_a, depth_b), w[0] * own["rgb"] + w[1] * own["depth"]
+        )
+        rgb_only = PoseNet(two_stream=False, width_mult=0.25)
+        alone = rgb_only.tower_predictions(rgb_a, rgb_b)
+        assert set(alone) == {"rgb"}
+        torch.testing.assert_close(rgb_only(rgb_a, rgb_b), alone["rgb"])
+    concat = PoseNet(two_stream=True, fusion="concat", width_mult=0.25)
+    with pytest.raises(ValueError, match="concat"):
+        concat.tower_predictions(rgb_a, rgb_b, depth_a, depth_b)
+
+
 def test_pose_tower_is_eight_convolutions() -> None:
     # Paper section 3.2: "8 convolutional layers plus a final average pooling layer".
     net = PoseNet(two_stream=True, fusion="mean")
