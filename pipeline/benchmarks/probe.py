@@ -1,7 +1,7 @@
 """A cheap learning probe: the project's model and training step, one process, in-memory worlds.
 
     python jobs/benchmark.py probe --name NAME --steps 1500 [--set KEY=VALUE ...]
-        [--config FILE.toml] [--stride 1|mix|mostly-2] [--snippet 3|5] [--seed 1]
+        [--config FILE.toml] [--stride 1|mix|mostly-2|1-3|1-4] [--snippet 3|5] [--seed 1]
         [--train-worlds 48] [--eval-every 500] [--threads N] [--loss-scan]
         [--continue-from CHECKPOINT]
 
@@ -23,7 +23,8 @@ as KITTI's (twice the pixels per degree) at the pixel count of the ``cpu`` prese
 
 ``--stride mix`` draws, per sample, a context stride k of 1 or 2 frames ((t-k, t, t+k)), so
 that the first image of a pose pair no longer fixes the step (what the shards give is k = 1);
-``mostly-2`` draws k = 2 for three samples in four.
+``mostly-2`` draws k = 2 for three samples in four; ``1-3`` and ``1-4`` draw k uniformly up to 3
+or 4 (a wider spread of steps to measure).
 
 ``--continue-from CHECKPOINT`` goes on from a run's checkpoint (its trained weights, Adam's
 moments and its weight average) at the rates of this invocation's config, and scores the
@@ -73,8 +74,10 @@ REPO = Path(__file__).resolve().parents[2]
 OUT = REPO / "data" / "probe"
 JPEG_QUALITY = 95
 # Context strides a sample's k is drawn from, uniformly: "mostly-2" puts three in four samples
-# at k = 2 (more of the loss on the longer step, the stride-2 ratio's pressure).
-STRIDES = {"1": (1,), "mix": (1, 2), "mostly-2": (1, 2, 2, 2)}
+# at k = 2 (more of the loss on the longer step, the stride-2 ratio's pressure); "1-3" and "1-4"
+# widen the spread of the steps the pose net must tell apart.
+STRIDES = {"1": (1,), "mix": (1, 2), "mostly-2": (1, 2, 2, 2), "1-3": (1, 2, 3),
+           "1-4": (1, 2, 3, 4)}  # fmt: skip
 # Context offsets of a sample: the shards' (t-1, t, t+1), or SfMLearner's 5-frame snippet.
 SNIPPETS = {3: (-1, 1), 5: (-2, -1, 1, 2)}
 
