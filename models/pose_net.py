@@ -341,11 +341,18 @@ class PoseNet(nn.Module):
             raise ValueError("fusion 'concat' predicts from both towers' features at once")
         towers = {"rgb": _predict(self.rgb_head, self.rgb_tower(rgb_first, rgb_second))}
         if self.depth_tower is not None:
-            assert self.depth_head is not None
-            towers["depth"] = _predict(
-                self.depth_head, self._depth_features(depth_first, depth_second)
-            )
+            towers["depth"] = self.depth_tower_prediction(depth_first, depth_second)
         return towers
+
+    def depth_tower_prediction(
+        self, depth_first: torch.Tensor | None, depth_second: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The depth tower's own (B, 6) pose vector from the (B, 1, H, W) depth-stream inputs
+        (``fusion`` "mean" or "learned")."""
+        if self.depth_head is None:
+            raise ValueError("the depth tower has its own prediction only when two-stream, "
+                             "with fusion 'mean' or 'learned'")  # fmt: skip
+        return _predict(self.depth_head, self._depth_features(depth_first, depth_second))
 
     def _depth_features(
         self, depth_first: torch.Tensor | None, depth_second: torch.Tensor | None

@@ -1,9 +1,9 @@
-"""A supervised probe of the pose net's RGB tower: given the true motions, does it learn to
-measure the motion between its two frames, and how soon?
+"""A supervised probe of a pose-net tower: given the true motions, does it learn to measure
+the motion between its two frames, and how soon?
 
     python jobs/benchmark.py tower-probe --name NAME [--steps 3000] [--set pose_net.KEY=VALUE ...]
         [--config FILE.toml] [--batch 8] [--lr 1e-3] [--train-worlds 48] [--eval-every 500]
-        [--seed 1] [--threads 1] [--static-fraction 0]
+        [--seed 1] [--threads 1] [--static-fraction 0] [--depth truth|CHECKPOINT]
 
 The self-supervised probe (``python jobs/benchmark.py probe``) needs about an hour for 2000
 steps and mixes the question with the depth net's own learning. This one trains the RGB tower
@@ -19,6 +19,13 @@ and correlation, step-length correlation. The record goes to ``data/probe/NAME.j
 ``--static-fraction F``: that share of the training pairs is a frame with itself, whose truth
 is the identity (the standard deviations stay those of the moving pairs); the static share
 then scores what the probe trains, and the stride-2 ratio is the evidence of comparison.
+
+``--depth truth`` or ``--depth CHECKPOINT`` trains the two-stream pose net's **depth tower**
+alone (with its head) the same way, on the pairs' depth-stream inputs instead of their images:
+made from the rendered depth (``truth``: normalised inverse depth, the sky at
+``SKY_DEPTH_M``) or from a trained model's depth net, exactly as that model feeds its depth
+tower. Whether the tower measures the step from the true depth, and from the model's, says
+whether its input or the depth net's consistency from frame to frame is what it lacks.
 """
 
 from __future__ import annotations
@@ -29,13 +36,16 @@ import time
 
 import numpy as np
 import torch
+from torch import nn
 
 from models.depth_net import normalize_image
 from models.geometry import mirror_pose_vec, pose_vec_to_transform, transform_to_pose_vec
-from models.pose_net import PoseNet
+from models.pose_net import PoseNet, depth_stream_input
+from pipeline.benchmarks.objective_scan import SKY_DEPTH_M
 from pipeline.benchmarks.probe import World, probe_parser, probe_worlds, record_evaluation
 from pipeline.build import build_pose_net
-from pipeline.config import load_config, to_flat_dict
+from pipeline.config import TrainConfig, load_config, to_flat_dict
+from pipeline.inference import load_model
 from pipeline.metrics.diagnostics import (
     motion_correlations,
     static_pair_shares,
@@ -68,6 +78,63 @@ def images(frames: np.ndarray) -> torch.Tensor:
     return normalize_image(torch.from_numpy(frames).movedim(-1, -3).float() / 255.0)
 
 
+def depth_maps(maps: np.ndarray) -> torch.Tensor:
+    """(N, H, W, 1) float32 depth-stream inputs (a depth world's frames) -> (N, 1, H, W)."""
+    return torch.from_numpy(maps).movedim(-1, -3)
+
+
+def true_depth_inputs(world: World) -> np.ndarray:
+    """(F, H, W, 1) the depth tower's input from the rendered depth: normalised inverse
+    depth (``depth_stream_input``), the sky at ``SKY_DEPTH_M``."""
+    depth = torch.from_numpy(world.depth).clone()[:, None]  # (F, 1, H, W)
+    depth[depth <= 0] = SKY_DEPTH_M
+    inv = 1.0 / depth
+    maps = depth_stream_input(inv, representation="normalized_inv_depth", inv_depth=inv,
+                              depth_cap=SKY_DEPTH_M)  # fmt: skip
+    return maps.movedim(1, -1).numpy().astype(np.float32)
+
+
+def model_depth_inputs(model, world: World) -> np.ndarray:
+    """(F, H, W, 1) the depth tower's input as a trained model makes it from each frame."""
+    frames = torch.from_numpy(world.frames).movedim(-1, -3).float() / 255.0
+    with torch.no_grad():
+        maps = [model.depth_stream(model.depth_net(frames[i : i + EVAL_BATCH])[0])
+                for i in range(0, len(frames), EVAL_BATCH)]  # fmt: skip
+    return torch.cat(maps).movedim(1, -1).numpy().astype(np.float32)
+
+
+def depth_worlds(worlds: list[World], source: str, cfg: TrainConfig) -> list[World]:
+    """The worlds with their frames replaced by the depth tower's inputs from ``source``:
+    ``"truth"`` or a trained model's checkpoint (at the worlds' size)."""
+    if source == "truth":
+        if cfg.pose_net.depth_input != "normalized_inv_depth":
+            raise ValueError(
+                "--depth truth makes normalised inverse depth; "
+                f"pose_net.depth_input is {cfg.pose_net.depth_input}"
+            )
+        make = true_depth_inputs
+    else:
+        model, trained = load_model(source)
+        size = (trained.data.width, trained.data.height)
+        if size != (cfg.data.width, cfg.data.height):
+            raise ValueError(f"{source}: trained at {size}, the probe's worlds are "
+                             f"{(cfg.data.width, cfg.data.height)}")  # fmt: skip
+        make = lambda world: model_depth_inputs(model, world)  # noqa: E731
+    return [dataclasses.replace(w, frames=make(w)) for w in worlds]
+
+
+class DepthTowerAlone(nn.Module):
+    """A two-stream pose net's depth tower and head as a pair regressor:
+    (B, 1, H, W) x 2 depth-stream inputs -> (B, 6) (``PoseNet.depth_tower_prediction``)."""
+
+    def __init__(self, net: PoseNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+        return self.net.depth_tower_prediction(first, second)
+
+
 def draw_pair(worlds: list[World], rng: np.random.Generator, static_fraction: float = 0.0
               ) -> tuple[World, int, int]:  # fmt: skip
     """A training pair (world, t, k): frames t and t + k, the stride k drawn from ``STRIDES``,
@@ -81,16 +148,17 @@ def draw_pair(worlds: list[World], rng: np.random.Generator, static_fraction: fl
 
 
 def draw_pairs(worlds: list[World], batch: int, rng: np.random.Generator,
-               static_fraction: float = 0.0
+               static_fraction: float = 0.0, to_input=images,
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
-    """``batch`` pairs in worlds drawn per pair: first (B, 3, H, W), second, target (B, 6)."""
+    """``batch`` pairs in worlds drawn per pair: first (B, C, H, W), second, target (B, 6);
+    ``to_input`` makes the network input of stacked frames (``images`` or ``depth_maps``)."""
     firsts, seconds, targets = [], [], []
     for _ in range(batch):
         world, t, k = draw_pair(worlds, rng, static_fraction)
         firsts.append(world.frames[t])
         seconds.append(world.frames[t + k])
         targets.append(true_motions(world, np.array([t]), np.array([k]))[0])
-    first, second = images(np.stack(firsts)), images(np.stack(seconds))
+    first, second = to_input(np.stack(firsts)), to_input(np.stack(seconds))
     target = torch.from_numpy(np.stack(targets))
     mirror = torch.from_numpy(rng.random(batch) < MIRROR_PROBABILITY)
     first[mirror], second[mirror] = first[mirror].flip(-1), second[mirror].flip(-1)
@@ -107,27 +175,29 @@ def component_std(worlds: list[World], rng: np.random.Generator) -> torch.Tensor
     return torch.from_numpy(np.stack(rows).std(axis=0)).clamp(min=1e-6)
 
 
-def predict(net: PoseNet, world: World, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+def predict(net: nn.Module, world: World, first: np.ndarray, second: np.ndarray,
+            to_input=images) -> np.ndarray:  # fmt: skip
     """(M, 4, 4) predicted ``T_second_first`` in metres for frame index pairs (M,)."""
     out = []
     with torch.no_grad():
         for i in range(0, len(first), EVAL_BATCH):
             a, b = first[i : i + EVAL_BATCH], second[i : i + EVAL_BATCH]
-            out.append(net(images(world.frames[a]), images(world.frames[b])))
+            out.append(net(to_input(world.frames[a]), to_input(world.frames[b])))
     vec = torch.cat(out).double()
     vec[:, :3] *= TRANSLATION_UNIT_M
     return pose_vec_to_transform(vec).numpy()
 
 
-def evaluate(net: PoseNet, worlds: list[World]) -> dict[str, float]:
+def evaluate(net: nn.Module, worlds: list[World], to_input=images) -> dict[str, float]:
     """Mean over the worlds of the comparison diagnostics."""
     net.eval()
     rows = []
     for world in worlds:
         t = np.arange(len(world.frames) - 2)
-        moving = predict(net, world, t, t + 1)
-        metrics = static_pair_shares(predict(net, world, t, t), moving)
-        metrics |= stride2_step_ratios(predict(net, world, t, t + 2), moving, world.poses)
+        moving = predict(net, world, t, t + 1, to_input)
+        metrics = static_pair_shares(predict(net, world, t, t, to_input), moving)
+        metrics |= stride2_step_ratios(predict(net, world, t, t + 2, to_input), moving,
+                                       world.poses)  # fmt: skip
         chained = chain_relative_transforms(moving)  # (F - 1, 4, 4) T_world_cam
         metrics |= motion_correlations(world.poses[: len(chained)], chained)
         rows.append(metrics)
@@ -145,6 +215,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lr", type=float, default=1e-3, help="Adam, constant")
     p.add_argument("--static-fraction", type=float, default=0.0,
                    help="share of training pairs that are a frame with itself")  # fmt: skip
+    p.add_argument(
+        "--depth",
+        metavar="truth|CHECKPOINT",
+        default="",
+        help="train the depth tower on depth-stream inputs from this source",
+    )
     args = p.parse_args(argv)
     if not 0.0 <= args.static_fraction < 1.0:
         p.error(f"--static-fraction must be in [0, 1), got {args.static_fraction}")
@@ -152,25 +228,37 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = load_config("cpu", paths=args.configs, overrides=args.overrides)
-    cfg = dataclasses.replace(cfg, pose_net=dataclasses.replace(cfg.pose_net, two_stream=False))
+    two_stream = bool(args.depth)  # the depth tower exists only in the two-stream net
+    pose_cfg = dataclasses.replace(cfg.pose_net, two_stream=two_stream, fusion="mean")
+    cfg = dataclasses.replace(cfg, pose_net=pose_cfg)
     train, val = probe_worlds(args.train_worlds, cfg.data.width, cfg.data.height)
+    to_input = images
+    if args.depth:
+        try:
+            train, val = (depth_worlds(w, args.depth, cfg) for w in (train, val))
+        except (OSError, ValueError) as error:
+            p.error(str(error))
+        to_input = depth_maps
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    net = build_pose_net(cfg)
-    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
+    net: nn.Module = build_pose_net(cfg)
+    if args.depth:
+        net = DepthTowerAlone(net)
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)  # the unused tower gets no grad
     std = component_std(train, rng)
     pose = {k: v for k, v in to_flat_dict(cfg).items() if k.startswith("pose_net.")}
     record = {"name": args.name, "argv": argv or sys.argv[1:], "pose_net": pose,
               "evaluations": []}  # fmt: skip
     started, losses = time.monotonic(), []
     for step in range(1, args.steps + 1):
-        first, second, target = draw_pairs(train, args.batch, rng, args.static_fraction)
+        first, second, target = draw_pairs(train, args.batch, rng, args.static_fraction,
+                                           to_input)  # fmt: skip
         loss = ((net(first, second) - target).abs() / std).mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         losses.append(float(loss.detach()))
         if step % args.eval_every == 0 or step == args.steps:
-            record_evaluation(record, evaluate(net, val), step=step, started=started,
+            record_evaluation(record, evaluate(net, val, to_input), step=step, started=started,
                               losses=losses, shown=SHOWN)  # fmt: skip
     return 0

@@ -4,18 +4,25 @@ static share 0 and the true stride-2 ratio, a reader of the first image alone 1 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
 from models.depth_net import INPUT_MEAN, INPUT_STD
 from models.geometry import invert_transform, pose_vec_to_transform
+from models.pose_net import PoseNet
+from pipeline.benchmarks.objective_scan import SKY_DEPTH_M
 from pipeline.benchmarks.probe import World
 from pipeline.benchmarks.tower_probe import (
     TRANSLATION_UNIT_M,
+    DepthTowerAlone,
+    depth_maps,
+    depth_worlds,
     draw_pairs,
     evaluate,
     true_motions,
 )
+from pipeline.config import load_config
 
 FRAMES = 40
 
@@ -88,3 +95,39 @@ def test_a_comparing_oracle_and_a_first_image_reader_score_apart() -> None:
     reader = evaluate(FrameIndexNet(world, compare=False), [world])
     assert abs(reader["static_t_share"] - 1) < 1e-6
     assert abs(reader["stride2_step_ratio"] - 1) < 1e-6
+
+
+def test_the_depth_stream_world_carries_normalised_inverse_depth() -> None:
+    world = turning_world()
+    depth = np.full((FRAMES, 16, 16), 10.0, np.float32)
+    depth[:, :8] = 5.0  # a nearer lower half ...
+    depth[:, 0] = 0.0  # ... and the sky in the top row, at SKY_DEPTH_M
+    world = World(world.frames, [], depth, world.poses, world.K)
+    (maps,) = depth_worlds([world], "truth", load_config("cpu"))
+    assert maps.frames.shape == (FRAMES, 16, 16, 1) and maps.frames.dtype == np.float32
+    inv = np.where(depth == 0, 1 / SKY_DEPTH_M, 1 / np.where(depth == 0, 1, depth))
+    expected = inv / inv.mean(axis=(1, 2), keepdims=True)  # oracle: over its image mean
+    np.testing.assert_allclose(maps.frames[..., 0], expected, rtol=1e-5)
+    np.testing.assert_array_equal(maps.poses, world.poses)
+    with pytest.raises(ValueError, match="normalised inverse depth"):
+        depth_worlds(
+            [world], "truth", load_config("cpu", overrides=["pose_net.depth_input=sigmoid"])
+        )
+
+
+def test_the_depth_tower_alone_is_the_two_stream_nets_depth_prediction() -> None:
+    torch.manual_seed(0)
+    net = PoseNet(two_stream=True, width_mult=0.25)
+    alone = DepthTowerAlone(net)
+    world = turning_world()
+    maps = World(np.random.default_rng(0).random((FRAMES, 16, 16, 1), dtype=np.float32), [],
+                 world.depth, world.poses, world.K)  # fmt: skip
+    first, second, target = draw_pairs([maps], 8, np.random.default_rng(1), to_input=depth_maps)
+    assert first.shape == (8, 1, 16, 16) and target.shape == (8, 6)
+    with torch.no_grad():
+        rgb = torch.zeros(8, 3, 16, 16)
+        towers = net.tower_predictions(rgb, rgb, first, second)
+        torch.testing.assert_close(alone(first, second), towers["depth"])
+    alone(first, second).sum().backward()
+    assert all(p.grad is None for p in net.rgb_tower.parameters())
+    assert all(p.grad is not None for p in net.depth_tower.parameters())
