@@ -74,7 +74,11 @@ class Pressures(NamedTuple):
     needs two contexts in time order; ``composition_rotation``: with its rotation part).
     ``static_view_weight``: the target warped onto itself
     with its depth and the motion predicted for it paired with itself, scored photometrically
-    (``models.pair_terms.static_view_error``).
+    (``models.pair_terms.static_view_error``). ``solo_tower_probability``: that share of the
+    training pairs is answered by one tower alone, the RGB or the depth tower with equal
+    chance, instead of by their mean (two-stream, ``fusion="mean"``): each tower must then
+    predict the whole motion itself, so the one that learns more slowly is not left to answer
+    a constant beside the other (docs/research-notes.md).
     """
 
     reversal_probability: float = 0.0
@@ -85,6 +89,7 @@ class Pressures(NamedTuple):
     composition_weight: float = 0.0
     composition_rotation: bool = True
     static_view_weight: float = 0.0
+    solo_tower_probability: float = 0.0
 
     @property
     def rotation_pair_max_yaw(self) -> float:

@@ -304,23 +304,32 @@ class PoseNet(nn.Module):
         rgb_second: torch.Tensor,
         depth_first: torch.Tensor | None = None,
         depth_second: torch.Tensor | None = None,
+        rgb_share: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Predict the motion between two temporally ordered frames.
 
         Args:
             rgb_first, rgb_second: (B, 3, H, W) network-normalised images.
             depth_first, depth_second: (B, 1, H, W) depth-stream inputs (two-stream only).
+            rgb_share: (B,) the RGB tower's share of each sample's answer, the depth tower's
+                the rest, instead of the fusion's 0.5 (``fusion="mean"`` only): 1 or 0 makes
+                one tower answer alone (training, ``models.options.Pressures``).
 
         Returns:
             (B, 6) pose vector of ``T_second_first``, ``[tx, ty, tz, rx, ry, rz]``.
         """
+        if rgb_share is not None and not (self.depth_tower is not None and self.fusion == "mean"):
+            raise ValueError("rgb_share needs the two-stream pose net with fusion 'mean'")
         if self.depth_tower is not None and self.fusion == "concat":
             depth = self._depth_features(depth_first, depth_second)
             rgb = self.rgb_tower(rgb_first, rgb_second)
             return _predict(self.rgb_head, torch.cat([rgb, depth], dim=1))
         towers = self.tower_predictions(rgb_first, rgb_second, depth_first, depth_second)
         if self.fusion == "mean" and "depth" in towers:
-            return 0.5 * (towers["rgb"] + towers["depth"])
+            if rgb_share is None:
+                return 0.5 * (towers["rgb"] + towers["depth"])
+            share = rgb_share.to(towers["rgb"].dtype)[:, None]  # (B, 1)
+            return share * towers["rgb"] + (1.0 - share) * towers["depth"]
         if self.fusion == "learned" and "depth" in towers:
             assert self.fusion_logits is not None
             weights = torch.softmax(self.fusion_logits, dim=0)  # (2,)

@@ -24,6 +24,9 @@ once half its pairs were two frames apart (docs/research-notes.md, "Supervised p
 the same frame seen by the camera turned by a random yaw. A pure rotation moves every pixel by
 a homography, whatever the depth, so the second frame is exact (up to resampling) and the turn
 between the two can only be found by comparing them.
+
+``solo_tower_shares`` draws, per pose-net pair, whether one of the two-stream net's towers
+answers alone (``Pressures.solo_tower_probability``).
 """
 
 from __future__ import annotations
@@ -230,3 +233,15 @@ def rotation_pairs(
     return pairs, torch.stack(
         [torch.where(band, fill, extra), torch.where(band, fill, turned(extra))], dim=1
     )
+
+
+def solo_tower_shares(
+    batch: int, probability: float, generator: torch.Generator | None, device: torch.device
+) -> torch.Tensor:
+    """(B,) the RGB tower's share of each pair's answer (``PoseNet.forward``'s ``rgb_share``):
+    with ``probability`` one tower answers alone, the RGB (1) or the depth tower (0) with equal
+    chance; otherwise the two are averaged (0.5)."""
+    solo = torch.rand(batch, generator=generator, device=device) < probability
+    rgb = torch.rand(batch, generator=generator, device=device) < 0.5
+    alone = torch.where(rgb, 1.0, 0.0)
+    return torch.where(solo, alone, torch.full_like(alone, 0.5))

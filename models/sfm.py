@@ -50,6 +50,7 @@ from models.sample_transforms import (
     reversal_permutation,
     reverse_samples,
     rotation_pairs,
+    solo_tower_shares,
 )
 
 
@@ -106,6 +107,7 @@ class SfMModel(nn.Module):
             "mirror_probability": augmentation.mirror_probability,
             "reversal_probability": pressures.reversal_probability,
             "retarget_probability": pressures.retarget_probability,
+            "solo_tower_probability": pressures.solo_tower_probability,
         }
         for name, value in probabilities.items():
             if not 0.0 <= value <= 1.0:
@@ -126,6 +128,10 @@ class SfMModel(nn.Module):
                 "composition_weight must be >= 0, and > 0 needs two context offsets in time "
                 f"order; got {pressures.composition_weight} and {offsets}"
             )
+        if pressures.solo_tower_probability > 0 and not (
+            pose_net.two_stream and pose_net.fusion == "mean"
+        ):
+            raise ValueError("solo_tower_probability needs the two-stream pose net, fusion 'mean'")
         if pressures.rotation_pair_weight < 0 or not pressures.rotation_pair_max_deg > 0:
             raise ValueError(
                 f"rotation_pair_weight must be >= 0 and rotation_pair_max_deg > 0, got "
@@ -233,7 +239,13 @@ class SfMModel(nn.Module):
                 first, second, self.augmentation.noise_patches, generator=generator
             )
         (rgb_a, depth_a), (rgb_b, depth_b) = first, second
-        return self.pose_net(normalize_image(rgb_a), normalize_image(rgb_b), depth_a, depth_b)
+        probability = self.pressures.solo_tower_probability if self.training else 0.0
+        share = None
+        if probability > 0:
+            share = solo_tower_shares(rgb_a.shape[0], probability, generator, rgb_a.device)
+        return self.pose_net(
+            normalize_image(rgb_a), normalize_image(rgb_b), depth_a, depth_b, rgb_share=share
+        )
 
     def forward(
         self,

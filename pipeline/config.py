@@ -63,6 +63,10 @@ class PoseNetConfig:
     # "correlation": an extra arm, not the paper's: the RGB tower compares its frames'
     # features by a correlation layer (FlowNetC; models.pose_net).
     rgb_tower: Literal["paper", "correlation"] = "paper"
+    # Share of training pairs answered by one tower alone (RGB or depth, equal chance) instead
+    # of the two-stream mean, so that each tower must predict the whole motion itself
+    # (models.options.Pressures; not the paper's); 0: off.
+    solo_tower_probability: float = 0.0
 
 
 @dataclass(**_FROZEN)
@@ -406,6 +410,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         problems.append("loss.composition_weight must be >= 0")
     elif cfg.loss.composition_weight > 0 and not (len(offsets) == 2 and offsets[0] < offsets[1]):
         problems.append("loss.composition_weight needs two data.context_offsets in time order")
+    solo = cfg.pose_net.solo_tower_probability
+    if not 0.0 <= solo <= 1.0:
+        problems.append("pose_net.solo_tower_probability must be in [0, 1]")
+    elif solo > 0 and not (cfg.pose_net.two_stream and cfg.pose_net.fusion == "mean"):
+        problems.append("pose_net.solo_tower_probability needs two_stream and fusion = mean")
     if not 0.0 <= cfg.augment.retarget_probability <= 1.0:
         problems.append("augment.retarget_probability must be in [0, 1]")
     for name in ("batch_size", "epochs"):
