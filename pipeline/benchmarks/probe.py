@@ -3,7 +3,7 @@
     python jobs/benchmark.py probe --name NAME --steps 1500 [--set KEY=VALUE ...]
         [--config FILE.toml] [--stride 1|mix|mostly-2|1-3|1-4] [--snippet 3|5] [--seed 1]
         [--train-worlds 48] [--eval-every 500] [--threads N] [--loss-scan]
-        [--continue-from CHECKPOINT]
+        [--continue-from CHECKPOINT] [--save-checkpoint DIR]
 
 For questions that a full learning-benchmark run (Ray, shards, 30+ minutes) answers too slowly:
 does a setting make the pose net compare its two frames, and how soon? It trains the ``cpu``
@@ -29,6 +29,8 @@ or 4 (a wider spread of steps to measure).
 ``--continue-from CHECKPOINT`` goes on from a run's checkpoint (its trained weights, Adam's
 moments and its weight average) at the rates of this invocation's config, and scores the
 checkpoint first: what would a lower rate late in the run, or another setting, change.
+``--save-checkpoint DIR`` writes the probe's last state there as a training checkpoint, for
+``jobs/evaluate.py`` or ``jobs/benchmark.py tower-response``.
 
 The result (config, every evaluation, wall time) is written to ``data/probe/NAME.json``.
 """
@@ -63,7 +65,13 @@ from pipeline.benchmarks.learning_worlds import (
 )
 from pipeline.benchmarks.world_truth import depth_scale, true_context_motions
 from pipeline.build import build_optimizer, build_scheduler, build_sfm_model
-from pipeline.checkpoint import load_checkpoint, load_weights, restore_average
+from pipeline.checkpoint import (
+    TrainState,
+    load_checkpoint,
+    load_weights,
+    restore_average,
+    save_checkpoint,
+)
 from pipeline.config import load_config, to_flat_dict
 from pipeline.evaluation import EvalFrame, evaluate_sequence, score_trajectory
 from pipeline.metrics import STRAIGHT_AHEAD_STEP
@@ -311,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--continue-from", metavar="CHECKPOINT", default="",
                    help="go on from a run's checkpoint (weights, Adam moments, weight average) "
                         "at this invocation's learning rates")  # fmt: skip
+    p.add_argument("--save-checkpoint", metavar="DIR", default="",
+                   help="write the last state there as a training checkpoint")  # fmt: skip
     args = p.parse_args(argv)
     tune_cpu_runtime()
     if args.threads:
@@ -348,6 +358,10 @@ def main(argv: list[str] | None = None) -> int:
         if step % args.eval_every == 0 or step == args.steps:
             record_evaluation(record, evaluate(average.model, cfg, val), step=step,
                               started=started, losses=losses, shown=SHOWN)  # fmt: skip
+    if args.save_checkpoint:
+        state = TrainState(step=args.steps, samples_seen=args.steps * cfg.optim.batch_size)
+        save_checkpoint(args.save_checkpoint, model=model, optimizer=optimizer,
+                        scheduler=scheduler, state=state, cfg=cfg, average=average)  # fmt: skip
     if args.loss_scan:
         record["loss_scan"] = {"scales": SCAN_SCALES}
         for stride in (1, 2):
