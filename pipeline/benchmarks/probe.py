@@ -281,6 +281,17 @@ def probe_parser(prog: str, description: str | None, *, steps: int, threads: int
     return p
 
 
+def strides_arg(text: str) -> tuple[int, ...]:
+    """Frame strides from the command line: ``"0,1,2"`` -> (0, 1, 2), each >= 0."""
+    try:
+        strides = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"strides must be integers like 0,1,2: {text!r}") from None
+    if not strides or min(strides) < 0:
+        raise argparse.ArgumentTypeError(f"strides must be >= 0: {text!r}")
+    return strides
+
+
 def record_evaluation(record: dict, metrics: dict[str, float], *, step: int, started: float,
                       losses: list[float], shown: tuple[tuple[str, str], ...]) -> None:  # fmt: skip
     """Add an evaluation at ``step`` to ``record``, print its ``shown`` metrics and write the

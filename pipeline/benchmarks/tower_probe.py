@@ -4,15 +4,17 @@ the motion between its two frames, and how soon?
     python jobs/benchmark.py tower-probe --name NAME [--steps 3000] [--set pose_net.KEY=VALUE ...]
         [--config FILE.toml] [--batch 8] [--lr 1e-3] [--train-worlds 48] [--eval-every 500]
         [--seed 1] [--threads 1] [--static-fraction 0] [--depth truth|CHECKPOINT]
+        [--strides 1,2]
 
 The self-supervised probe (``python jobs/benchmark.py probe``) needs about an hour for 2000
 steps and mixes the question with the depth net's own learning. This one trains the RGB tower
 alone (the ``cpu`` preset's ``pose_net`` with the overrides, RGB-only) on pairs of the learning
 benchmark's training worlds, ``(I_t, I_t+k)`` with the stride k of 1 or 2 drawn per pair (so
-the first image does not fix the step) and a whole-pair mirror with probability 0.5, against
-the true motion ``T_second_first``: an L1 loss on each pose component, divided by its
-standard deviation over the training pairs. It has labels the product never has, so it bounds
-how fast a tower can learn to compare, not what self-supervision reaches. Every
+the first image does not fix the step; ``--strides`` draws from others) and a whole-pair
+mirror with probability 0.5, against the true motion ``T_second_first``: an L1 loss on each
+pose component, divided by its standard deviation over the training pairs. It has labels the
+product never has, so it bounds how fast a tower can learn to compare, not what
+self-supervision reaches. Every
 ``--eval-every`` steps it scores on the validation worlds (``learning_worlds``; the test
 worlds are never touched): static share (truth 0), stride-2 ratio (truth about 2), yaw gain
 and correlation, step-length correlation. The record goes to ``data/probe/NAME.json``.
@@ -42,7 +44,13 @@ from models.depth_net import normalize_image
 from models.geometry import mirror_pose_vec, pose_vec_to_transform, transform_to_pose_vec
 from models.pose_net import PoseNet, depth_stream_input
 from pipeline.benchmarks.objective_scan import SKY_DEPTH_M
-from pipeline.benchmarks.probe import World, probe_parser, probe_worlds, record_evaluation
+from pipeline.benchmarks.probe import (
+    World,
+    probe_parser,
+    probe_worlds,
+    record_evaluation,
+    strides_arg,
+)
 from pipeline.build import build_pose_net
 from pipeline.config import TrainConfig, load_config, to_flat_dict
 from pipeline.inference import load_model
@@ -54,7 +62,7 @@ from pipeline.metrics.diagnostics import (
 from pipeline.runtime import tune_cpu_runtime
 from pipeline.trajectory import chain_relative_transforms
 
-STRIDES = (1, 2)
+STRIDES = (1, 2)  # the default strides of the training pairs (``--strides``)
 MIRROR_PROBABILITY = 0.5
 # The regressed target is the pose vector with its translation in these units of metres, so
 # that a tower's output (scaled by POSE_OUTPUT_SCALE) starts near the targets' size.
@@ -135,12 +143,12 @@ class DepthTowerAlone(nn.Module):
         return self.net.depth_tower_prediction(first, second)
 
 
-def draw_pair(worlds: list[World], rng: np.random.Generator, static_fraction: float = 0.0
-              ) -> tuple[World, int, int]:  # fmt: skip
-    """A training pair (world, t, k): frames t and t + k, the stride k drawn from ``STRIDES``,
+def draw_pair(worlds: list[World], rng: np.random.Generator, static_fraction: float = 0.0,
+              strides: tuple[int, ...] = STRIDES) -> tuple[World, int, int]:  # fmt: skip
+    """A training pair (world, t, k): frames t and t + k, the stride k drawn from ``strides``,
     or 0 (a static pair) with probability ``static_fraction``."""
     world = worlds[rng.integers(len(worlds))]
-    k = int(rng.choice(STRIDES))
+    k = int(rng.choice(strides))
     t = int(rng.integers(0, len(world.frames) - k))
     if static_fraction > 0 and rng.random() < static_fraction:
         k = 0
@@ -149,12 +157,13 @@ def draw_pair(worlds: list[World], rng: np.random.Generator, static_fraction: fl
 
 def draw_pairs(worlds: list[World], batch: int, rng: np.random.Generator,
                static_fraction: float = 0.0, to_input=images,
+               strides: tuple[int, ...] = STRIDES,
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
     """``batch`` pairs in worlds drawn per pair: first (B, C, H, W), second, target (B, 6);
     ``to_input`` makes the network input of stacked frames (``images`` or ``depth_maps``)."""
     firsts, seconds, targets = [], [], []
     for _ in range(batch):
-        world, t, k = draw_pair(worlds, rng, static_fraction)
+        world, t, k = draw_pair(worlds, rng, static_fraction, strides)
         firsts.append(world.frames[t])
         seconds.append(world.frames[t + k])
         targets.append(true_motions(world, np.array([t]), np.array([k]))[0])
@@ -166,11 +175,12 @@ def draw_pairs(worlds: list[World], batch: int, rng: np.random.Generator,
     return first, second, target
 
 
-def component_std(worlds: list[World], rng: np.random.Generator) -> torch.Tensor:
+def component_std(worlds: list[World], rng: np.random.Generator,
+                  strides: tuple[int, ...] = STRIDES) -> torch.Tensor:  # fmt: skip
     """(6,) standard deviation of each target component over ``STD_PAIRS`` training pairs."""
     rows = []
     for _ in range(STD_PAIRS):
-        world, t, k = draw_pair(worlds, rng)
+        world, t, k = draw_pair(worlds, rng, strides=strides)
         rows.append(true_motions(world, np.array([t]), np.array([k]))[0])
     return torch.from_numpy(np.stack(rows).std(axis=0)).clamp(min=1e-6)
 
@@ -221,7 +231,11 @@ def main(argv: list[str] | None = None) -> int:
         default="",
         help="train the depth tower on depth-stream inputs from this source",
     )
+    p.add_argument("--strides", type=strides_arg, default=STRIDES,
+                   help="the training pairs' strides, drawn uniformly (default: 1,2)")  # fmt: skip
     args = p.parse_args(argv)
+    if min(args.strides) < 1:
+        p.error(f"--strides must be >= 1 (a static pair is --static-fraction), got {args.strides}")
     if not 0.0 <= args.static_fraction < 1.0:
         p.error(f"--static-fraction must be in [0, 1), got {args.static_fraction}")
     tune_cpu_runtime()
@@ -245,14 +259,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.depth:
         net = DepthTowerAlone(net)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)  # the unused tower gets no grad
-    std = component_std(train, rng)
+    std = component_std(train, rng, args.strides)
     pose = {k: v for k, v in to_flat_dict(cfg).items() if k.startswith("pose_net.")}
     record = {"name": args.name, "argv": argv or sys.argv[1:], "pose_net": pose,
               "evaluations": []}  # fmt: skip
     started, losses = time.monotonic(), []
     for step in range(1, args.steps + 1):
         first, second, target = draw_pairs(train, args.batch, rng, args.static_fraction,
-                                           to_input)  # fmt: skip
+                                           to_input, args.strides)  # fmt: skip
         loss = ((net(first, second) - target).abs() / std).mean()
         optimizer.zero_grad()
         loss.backward()

@@ -30,7 +30,7 @@ from models.depth_net import normalize_image
 from models.geometry import transform_to_pose_vec
 from pipeline import cli
 from pipeline.benchmarks.learning_worlds import VAL_FRAMES, VAL_PATHS, VAL_SEED
-from pipeline.benchmarks.probe import OUT, World, render_worlds
+from pipeline.benchmarks.probe import OUT, World, render_worlds, strides_arg
 from pipeline.benchmarks.world_truth import depth_scale
 from pipeline.inference import load_model
 from pipeline.runtime import tune_cpu_runtime
@@ -93,16 +93,6 @@ def tower_response(model, worlds: list[World], strides: tuple[int, ...], every: 
             for row in rows.values():
                 row["length_vs_1"] = row["length"] / unit if unit > 0 else float("nan")
     return result
-
-
-def strides_arg(text: str) -> tuple[int, ...]:
-    try:
-        strides = tuple(int(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"strides must be integers like 0,1,2: {text!r}") from None
-    if not strides or min(strides) < 0:
-        raise argparse.ArgumentTypeError(f"strides must be >= 0: {text!r}")
-    return strides
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,6 +18,7 @@ from pipeline.benchmarks.tower_probe import (
     DepthTowerAlone,
     depth_maps,
     depth_worlds,
+    draw_pair,
     draw_pairs,
     evaluate,
     true_motions,
@@ -131,3 +132,13 @@ def test_the_depth_tower_alone_is_the_two_stream_nets_depth_prediction() -> None
     alone(first, second).sum().backward()
     assert all(p.grad is None for p in net.rgb_tower.parameters())
     assert all(p.grad is not None for p in net.depth_tower.parameters())
+
+
+def test_training_pairs_take_their_strides_from_the_given_set() -> None:
+    world = turning_world()
+    rng = np.random.default_rng(2)
+    drawn = {draw_pair([world], rng, strides=(1, 3))[2] for _ in range(200)}
+    assert drawn == {1, 3}
+    # The targets follow: the pair k frames apart is the k-step motion (forward -k steps).
+    _, _, target = draw_pairs([world], 64, np.random.default_rng(3), strides=(4,))
+    assert (target[:, 2] < -3 * 0.5 / TRANSLATION_UNIT_M).all()

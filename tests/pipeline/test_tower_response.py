@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.benchmarks.probe import World
-from pipeline.benchmarks.tower_response import FORWARD, pair_vectors, strides_arg, tower_response
+from pipeline.benchmarks.probe import World, strides_arg
+from pipeline.benchmarks.tower_response import FORWARD, pair_vectors, tower_response
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
 
