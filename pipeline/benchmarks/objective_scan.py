@@ -40,7 +40,7 @@ from models.losses import multiscale_loss
 from models.sfm import SfMModel
 from pipeline import cli
 from pipeline.benchmarks.learning_worlds import VAL_FRAMES, VAL_PATHS, VAL_SEED
-from pipeline.benchmarks.probe import OUT, World, render_worlds
+from pipeline.benchmarks.probe import OUT, World, frame_tensor, render_worlds
 from pipeline.benchmarks.world_truth import depth_scale, true_context_motions
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
@@ -81,7 +81,7 @@ def true_vectors(world: World, t: int) -> torch.Tensor:
 
 def sample(world: World, t: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Target (1, 3, H, W), contexts (1, 2, 3, H, W) in [0, 1], K (1, 3, 3) of target t."""
-    frames = torch.from_numpy(world.frames[t - 1 : t + 2]).movedim(-1, -3).float() / 255.0
+    frames = frame_tensor(world.frames[t - 1 : t + 2])
     return frames[1:2], frames[0::2][None], torch.from_numpy(world.K).float()[None]
 
 

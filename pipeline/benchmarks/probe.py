@@ -99,6 +99,11 @@ class World:
     K: np.ndarray  # (3, 3)
 
 
+def frame_tensor(frames: np.ndarray) -> torch.Tensor:
+    """(..., H, W, 3) uint8 frames -> (..., 3, H, W) float in [0, 1]."""
+    return torch.from_numpy(frames).movedim(-1, -3).float() / 255.0
+
+
 def render_worlds(paths: tuple[str, ...], seed: int, count: int, frames: int,
                   width: int = SIZE, height: int = SIZE) -> list[World]:  # fmt: skip
     """``count`` worlds along KITTI ``paths`` (cycled) at ``width`` x ``height``, cached as
@@ -177,10 +182,8 @@ def draw_batch(worlds: list[World], batch: int, strides: tuple[int, ...],
         ctx.append(np.stack([world.frames[t + k * o] for o in offsets]))
         Ks.append(world.K)
 
-    def images(x: list[np.ndarray]) -> torch.Tensor:
-        return torch.from_numpy(np.stack(x)).movedim(-1, -3).float() / 255.0
-
-    return {"rgb_tgt": images(tgt), "rgb_ctx": images(ctx), "K": torch.from_numpy(np.stack(Ks))}
+    return {"rgb_tgt": frame_tensor(np.stack(tgt)), "rgb_ctx": frame_tensor(np.stack(ctx)),
+            "K": torch.from_numpy(np.stack(Ks))}  # fmt: skip
 
 
 def evaluate(model, cfg, worlds: list[World]) -> dict[str, float]:
@@ -235,7 +238,7 @@ def loss_scan(model, worlds: list[World], stride: int = 1) -> dict[str, list[flo
     totals = {name: np.zeros(len(SCAN_SCALES)) for name in SCAN_VARIANTS}
     count = 0
     for world in worlds:
-        frames = torch.from_numpy(world.frames).movedim(-1, -3).float() / 255.0
+        frames = frame_tensor(world.frames)
         for t in range(stride, len(frames) - stride, SCAN_EVERY):
             tgt = frames[t : t + 1]
             ctx = torch.stack([frames[t - stride], frames[t + stride]])[None]

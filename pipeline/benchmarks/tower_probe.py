@@ -43,14 +43,16 @@ from torch import nn
 from models.depth_net import normalize_image
 from models.geometry import mirror_pose_vec, pose_vec_to_transform, transform_to_pose_vec
 from models.pose_net import PoseNet, depth_stream_input
-from pipeline.benchmarks.objective_scan import SKY_DEPTH_M
+from pipeline.benchmarks.objective_scan import SKY_DEPTH_M, true_depth
 from pipeline.benchmarks.probe import (
     World,
+    frame_tensor,
     probe_parser,
     probe_worlds,
     record_evaluation,
     strides_arg,
 )
+from pipeline.benchmarks.world_truth import true_pair_motions
 from pipeline.build import build_pose_net
 from pipeline.config import TrainConfig, load_config, to_flat_dict
 from pipeline.inference import load_model
@@ -74,16 +76,14 @@ EVAL_BATCH = 64
 def true_motions(world: World, first: np.ndarray, k: np.ndarray) -> np.ndarray:
     """(M, 6) pose vectors of ``T_second_first`` for the pairs (first, first + k), translation
     in ``TRANSLATION_UNIT_M``."""
-    poses = torch.from_numpy(world.poses).double()  # (F, 4, 4) T_world_cam
-    T = torch.linalg.inv(poses[first + k]) @ poses[first]  # (M, 4, 4)
-    vec = transform_to_pose_vec(T).numpy()
+    vec = transform_to_pose_vec(true_pair_motions(world, first, first + k)).numpy()
     vec[:, :3] /= TRANSLATION_UNIT_M
     return vec.astype(np.float32)
 
 
 def images(frames: np.ndarray) -> torch.Tensor:
     """(N, H, W, 3) uint8 -> (N, 3, H, W) network-normalised float."""
-    return normalize_image(torch.from_numpy(frames).movedim(-1, -3).float() / 255.0)
+    return normalize_image(frame_tensor(frames))
 
 
 def depth_maps(maps: np.ndarray) -> torch.Tensor:
@@ -94,8 +94,7 @@ def depth_maps(maps: np.ndarray) -> torch.Tensor:
 def true_depth_inputs(world: World) -> np.ndarray:
     """(F, H, W, 1) the depth tower's input from the rendered depth: normalised inverse
     depth (``depth_stream_input``), the sky at ``SKY_DEPTH_M``."""
-    depth = torch.from_numpy(world.depth).clone()[:, None]  # (F, 1, H, W)
-    depth[depth <= 0] = SKY_DEPTH_M
+    depth = torch.cat([true_depth(world, t) for t in range(len(world.depth))])  # (F, 1, H, W)
     inv = 1.0 / depth
     maps = depth_stream_input(inv, representation="normalized_inv_depth", inv_depth=inv,
                               depth_cap=SKY_DEPTH_M)  # fmt: skip
@@ -104,7 +103,7 @@ def true_depth_inputs(world: World) -> np.ndarray:
 
 def model_depth_inputs(model, world: World) -> np.ndarray:
     """(F, H, W, 1) the depth tower's input as a trained model makes it from each frame."""
-    frames = torch.from_numpy(world.frames).movedim(-1, -3).float() / 255.0
+    frames = frame_tensor(world.frames)
     with torch.no_grad():
         maps = [model.depth_stream(model.depth_net(frames[i : i + EVAL_BATCH])[0])
                 for i in range(0, len(frames), EVAL_BATCH)]  # fmt: skip

@@ -30,8 +30,8 @@ from models.depth_net import normalize_image
 from models.geometry import transform_to_pose_vec
 from pipeline import cli
 from pipeline.benchmarks.learning_worlds import VAL_FRAMES, VAL_PATHS, VAL_SEED
-from pipeline.benchmarks.probe import OUT, World, render_worlds, strides_arg
-from pipeline.benchmarks.world_truth import depth_scale
+from pipeline.benchmarks.probe import OUT, World, frame_tensor, render_worlds, strides_arg
+from pipeline.benchmarks.world_truth import depth_scale, true_pair_motions
 from pipeline.inference import load_model
 from pipeline.runtime import tune_cpu_runtime
 
@@ -43,7 +43,7 @@ def pair_vectors(model, world: World, stride: int, every: int) -> dict[str, torc
     world: each tower's own ("rgb", "depth") and the fused one ("fused"), and the truth's
     ``T_second_first`` with its translation in the model's depth units ("truth": metres times
     median(predicted) / median(true depth) of the first frame)."""
-    frames = torch.from_numpy(world.frames).movedim(-1, -3).float() / 255.0  # (F, 3, H, W)
+    frames = frame_tensor(world.frames)  # (F, 3, H, W)
     first = list(range(0, len(frames) - stride, every))
     second = [t + stride for t in first]
     a, b = frames[first], frames[second]
@@ -56,8 +56,7 @@ def pair_vectors(model, world: World, stride: int, every: int) -> dict[str, torc
         vectors = dict(model.pose_net.tower_predictions(*pair))
         vectors["fused"] = model.pose_net(*pair)
         predicted_depth = model.depth_from_disp(disp_a)[:, 0]  # (N, H, W)
-    poses = torch.from_numpy(world.poses)  # (F, 4, 4) T_world_cam
-    truth = transform_to_pose_vec(torch.linalg.inv(poses[second]) @ poses[first]).float()
+    truth = transform_to_pose_vec(true_pair_motions(world, first, second)).float()
     pairs = zip(predicted_depth, first, strict=True)
     scales = torch.tensor([depth_scale(depth, world, t) for depth, t in pairs])
     truth[:, :3] *= scales[:, None]

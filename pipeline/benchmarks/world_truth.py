@@ -14,11 +14,17 @@ if TYPE_CHECKING:
     from pipeline.benchmarks.probe import World
 
 
+def true_pair_motions(world: World, first, second) -> torch.Tensor:
+    """(M, 4, 4) float64 ``T_second_first`` (metres) for frame indices ``first`` and ``second``
+    (sequences or arrays of M)."""
+    poses = torch.from_numpy(world.poses).double()  # (F, 4, 4) T_world_cam
+    return invert_transform(poses[list(second)]) @ poses[list(first)]
+
+
 def true_context_motions(world: World, t: int, stride: int = 1) -> torch.Tensor:
     """(2, 4, 4) float64 ``T_ctx_tgt`` for the contexts t-stride and t+stride of target t
     (metres)."""
-    poses = torch.from_numpy(world.poses).double()
-    return torch.stack([invert_transform(poses[c]) @ poses[t] for c in (t - stride, t + stride)])
+    return true_pair_motions(world, [t, t], [t - stride, t + stride])
 
 
 def depth_scale(depth: torch.Tensor, world: World, t: int) -> float:
