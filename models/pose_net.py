@@ -321,20 +321,20 @@ class PoseNet(nn.Module):
         if rgb_share is not None and not (self.depth_tower is not None and self.fusion == "mean"):
             raise ValueError("rgb_share needs the two-stream pose net with fusion 'mean'")
         if self.depth_tower is not None and self.fusion == "concat":
-            depth = self._depth_features(depth_first, depth_second)
             rgb = self.rgb_tower(rgb_first, rgb_second)
+            depth = self._depth_features(depth_first, depth_second)
             return _predict(self.rgb_head, torch.cat([rgb, depth], dim=1))
         towers = self.tower_predictions(rgb_first, rgb_second, depth_first, depth_second)
-        if self.fusion == "mean" and "depth" in towers:
-            if rgb_share is None:
-                return 0.5 * (towers["rgb"] + towers["depth"])
-            share = rgb_share.to(towers["rgb"].dtype)[:, None]  # (B, 1)
-            return share * towers["rgb"] + (1.0 - share) * towers["depth"]
-        if self.fusion == "learned" and "depth" in towers:
+        if "depth" not in towers:
+            return towers["rgb"]
+        if self.fusion == "learned":
             assert self.fusion_logits is not None
             weights = torch.softmax(self.fusion_logits, dim=0)  # (2,)
             return weights[0] * towers["rgb"] + weights[1] * towers["depth"]
-        return towers["rgb"]
+        if rgb_share is None:
+            return 0.5 * (towers["rgb"] + towers["depth"])
+        share = rgb_share.to(towers["rgb"].dtype)[:, None]  # (B, 1)
+        return share * towers["rgb"] + (1.0 - share) * towers["depth"]
 
     def tower_predictions(
         self,
