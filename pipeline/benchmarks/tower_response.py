@@ -48,10 +48,10 @@ def pair_vectors(model, world: World, stride: int, every: int) -> dict[str, torc
     second = [t + stride for t in first]
     a, b = frames[first], frames[second]
     with torch.no_grad():
-        disp_a, disp_b = model.depth_net(a)[0], model.depth_net(b)[0]  # (N, 1, H, W)
+        disp_a = model.depth_net(a)[0]  # (N, 1, H, W)
         depth_a = depth_b = None
         if model.pose_net.two_stream:
-            depth_a, depth_b = model.depth_stream(disp_a), model.depth_stream(disp_b)
+            depth_a, depth_b = model.depth_stream(disp_a), model.depth_stream(model.depth_net(b)[0])
         pair = (normalize_image(a), normalize_image(b), depth_a, depth_b)
         vectors = dict(model.pose_net.tower_predictions(*pair))
         vectors["fused"] = model.pose_net(*pair)
