@@ -151,10 +151,17 @@ class Tracker:
         self._system.start()
 
     def stop_system_metrics(self) -> None:
-        """Stop the system metrics (flushing what is buffered); harmless when none runs."""
-        if self._system is not None:
-            self._system.finish()
-            self._system = None
+        """Stop the system metrics and log the last, partial interval as one more sample, so a
+        run shorter than the sampling interval still has one; harmless when none runs."""
+        if self._system is None:
+            return
+        monitor, self._system = self._system, None
+        # mlflow's monitor publishes only whole intervals and drops the samples it holds at
+        # shutdown: a run that ends within its first 10 s would show no system metrics at all.
+        monitor.finish()  # joins the sampling thread, so the monitor is ours alone below
+        monitor.collect_metrics()
+        monitor.publish_metrics(monitor.aggregate_metrics())
+        monitor.mlflow_logger.flush()
 
     def start(
         self, experiment: str, run_name: str | None = None, tags: Mapping[str, Any] | None = None

@@ -137,6 +137,23 @@ def test_no_step_is_logged_twice_across_a_resume(uri: str) -> None:
     assert client.get_run(run_id).info.status == "FAILED"
 
 
+def test_a_run_shorter_than_the_sampling_interval_still_gets_system_metrics(uri: str) -> None:
+    cpu = "system/rank0/cpu_utilization_percentage"
+    tracker = Tracker(uri)
+    run_id = tracker.start("train")
+    tracker.start_system_metrics(node="rank0", interval_s=60.0)  # no whole interval will pass
+    tracker.stop_system_metrics()
+    history = MlflowClient(uri).get_metric_history(run_id, cpu)
+    assert [m.step for m in history] == [0]
+    # A resumed run's sample continues after the steps it already has.
+    tracker.start_system_metrics(node="rank0", interval_s=60.0)
+    tracker.stop_system_metrics()
+    tracker.stop_system_metrics()  # a second stop is harmless
+    history = MlflowClient(uri).get_metric_history(run_id, cpu)
+    assert sorted(m.step for m in history) == [0, 1]
+    tracker.end()
+
+
 def test_logging_without_a_run_raises(uri: str) -> None:
     with pytest.raises(RuntimeError, match="no active run"):
         Tracker(uri).log_metrics({"loss": 1.0}, step=0)
