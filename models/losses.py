@@ -351,6 +351,8 @@ class LossTerms(NamedTuple):
     composition: torch.Tensor | None = None
     # static-view term before its weight (SfMModel static_view_weight), or None
     static_view: torch.Tensor | None = None
+    # per-tower photometric term before its weight (SfMModel tower_photometric_weight), or None
+    tower_photometric: torch.Tensor | None = None
 
 
 def multiscale_loss(

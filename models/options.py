@@ -78,7 +78,9 @@ class Pressures(NamedTuple):
     training pairs is answered by one tower alone, the RGB or the depth tower with equal
     chance, instead of by their mean (two-stream, ``fusion="mean"``): each tower must then
     predict the whole motion itself, so the one that learns more slowly is not left to answer
-    a constant beside the other (docs/research-notes.md).
+    a constant beside the other (docs/research-notes.md). ``tower_photometric_weight``: the
+    photometric loss of each tower's own motion, with the depth detached
+    (``SfMModel.tower_photometric_loss``; two-stream, fusion "mean" or "learned").
     """
 
     reversal_probability: float = 0.0
@@ -90,6 +92,7 @@ class Pressures(NamedTuple):
     composition_rotation: bool = True
     static_view_weight: float = 0.0
     solo_tower_probability: float = 0.0
+    tower_photometric_weight: float = 0.0
 
     @property
     def rotation_pair_max_yaw(self) -> float:

@@ -132,6 +132,15 @@ class SfMModel(nn.Module):
             pose_net.two_stream and pose_net.fusion == "mean"
         ):
             raise ValueError("solo_tower_probability needs the two-stream pose net, fusion 'mean'")
+        if pressures.tower_photometric_weight < 0 or (
+            pressures.tower_photometric_weight > 0
+            and not (pose_net.two_stream and pose_net.fusion != "concat")
+        ):
+            raise ValueError(
+                "tower_photometric_weight must be >= 0, and > 0 needs the two-stream pose net "
+                f"with per-tower predictions (fusion 'mean' or 'learned'); got "
+                f"{pressures.tower_photometric_weight}"
+            )
         if pressures.rotation_pair_weight < 0 or not pressures.rotation_pair_max_deg > 0:
             raise ValueError(
                 f"rotation_pair_weight must be >= 0 and rotation_pair_max_deg > 0, got "
@@ -230,8 +239,24 @@ class SfMModel(nn.Module):
         disp_second: torch.Tensor | None,
         generator: torch.Generator | None,
     ) -> torch.Tensor:
-        """(B, 6) pose-net output for one ordered pair (see ``predict_pose``): depth
-        representation, noise patches (training), normalisation, pose net."""
+        """(B, 6) pose-net output for one ordered pair (see ``predict_pose``)."""
+        inputs = self._pose_inputs(rgb_first, rgb_second, disp_first, disp_second, generator)
+        probability = self.pressures.solo_tower_probability if self.training else 0.0
+        share = None
+        if probability > 0:
+            share = solo_tower_shares(inputs[0].shape[0], probability, generator, inputs[0].device)
+        return self.pose_net(*inputs, rgb_share=share)
+
+    def _pose_inputs(
+        self,
+        rgb_first: torch.Tensor,
+        rgb_second: torch.Tensor,
+        disp_first: torch.Tensor | None,
+        disp_second: torch.Tensor | None,
+        generator: torch.Generator | None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """The pose net's four inputs for one ordered pair: the normalised images and the depth
+        representations, with noise patches in training."""
         first = (rgb_first, self.depth_stream(disp_first))
         second = (rgb_second, self.depth_stream(disp_second))
         if self.training and self.augmentation.noise_patches is not None:
@@ -239,13 +264,7 @@ class SfMModel(nn.Module):
                 first, second, self.augmentation.noise_patches, generator=generator
             )
         (rgb_a, depth_a), (rgb_b, depth_b) = first, second
-        probability = self.pressures.solo_tower_probability if self.training else 0.0
-        share = None
-        if probability > 0:
-            share = solo_tower_shares(rgb_a.shape[0], probability, generator, rgb_a.device)
-        return self.pose_net(
-            normalize_image(rgb_a), normalize_image(rgb_b), depth_a, depth_b, rgb_share=share
-        )
+        return normalize_image(rgb_a), normalize_image(rgb_b), depth_a, depth_b
 
     def forward(
         self,
@@ -332,7 +351,60 @@ class SfMModel(nn.Module):
             loss = loss._replace(
                 total=loss.total + self.pressures.composition_weight * error, composition=error
             )
+        if self.training and self.pressures.tower_photometric_weight > 0:
+            error = self.tower_photometric_loss(
+                rgb_tgt, rgb_ctx, K, (net_tgt, net_ctx), (disps[0], ctx_disps), offsets,
+                generator, retargeted,
+            )  # fmt: skip
+            loss = loss._replace(
+                total=loss.total + self.pressures.tower_photometric_weight * error,
+                tower_photometric=error,
+            )
         return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
+
+    def tower_photometric_loss(
+        self,
+        rgb_tgt: torch.Tensor,
+        rgb_ctx: torch.Tensor,
+        K: torch.Tensor,
+        net_frames: tuple[torch.Tensor, torch.Tensor],
+        disps: tuple[torch.Tensor, list[torch.Tensor | None]],
+        offsets: torch.Tensor | None,
+        generator: torch.Generator | None,
+        average_sources: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """The mean over the pose towers of the photometric loss of each tower's own motion
+        (``PoseNet.tower_predictions``), at scale 0, with the target's depth detached.
+
+        ``net_frames``: the network inputs (target (B, 3, H, W), contexts (B, N, 3, H, W));
+        ``disps``: the target's and each context's scale-0 disparity; the rest as ``forward``.
+        Under the fused loss alone both towers get the same gradient, that of their mean, and
+        once the RGB tower measures the motion the depth tower is left to answer a constant.
+        Here each tower must make the whole warp itself. The depth is detached because a
+        tower's wrong answer would otherwise teach the depth net wrong geometry.
+        """
+        net_tgt, net_ctx = net_frames
+        offsets = self._offsets(offsets, net_ctx)
+        towers: dict[str, list[torch.Tensor]] = {}
+        for after, pair in _ordered_pairs(net_tgt, net_ctx, disps[0], disps[1], offsets):
+            inputs = self._pose_inputs(*pair, generator)
+            for name, vec in self.pose_net.tower_predictions(*inputs).items():
+                towers.setdefault(name, []).append(_from_ordered(after, pose_vec_to_transform(vec)))
+        inv_depth = self.inv_depth(disps[0].detach())
+        errors = []
+        for transforms in towers.values():
+            T_ctx_tgt = torch.stack(transforms, dim=1)  # (B, N, 4, 4)
+            warped, valid = self.warp_contexts(rgb_ctx, 1.0 / inv_depth, T_ctx_tgt, K)
+            terms = multiscale_loss(
+                rgb_tgt, rgb_ctx, [warped], [inv_depth],
+                ssim_weight=self.objective_spec.ssim_weight,
+                smoothness_weight=0.0,
+                automask=self.objective_spec.automask,
+                min_over_sources=self.objective_spec.min_over_sources,
+                average_sources=average_sources, valid=[valid], generator=generator,
+            )  # fmt: skip
+            errors.append(terms.photometric)
+        return torch.stack(errors).mean()
 
     def static_view_loss(
         self,
@@ -404,8 +476,7 @@ class SfMModel(nn.Module):
         offset decides the temporal order of the pose pair and whether its output is inverted.
         """
         B, N, C, H, W = net_ctx.shape
-        if offsets is None:
-            offsets = torch.tensor(self.context_offsets, device=net_ctx.device).expand(B, N)
+        offsets = self._offsets(offsets, net_ctx)
         disps = self.depth_net(net_tgt)  # per scale (B, 1, H_s, W_s)
         ctx_disps: list[torch.Tensor | None] = [None] * N
         if self.pose_net.two_stream:
@@ -415,23 +486,18 @@ class SfMModel(nn.Module):
                 flat = self.depth_net(net_ctx.reshape(B * N, C, H, W))[0]  # (B*N, 1, H, W)
             ctx_disps = list(flat.reshape(B, N, 1, H, W).unbind(dim=1))
 
-        transforms = []
-        for index in range(N):
-            # For a context after the target the pair is (target, context) and its pose is
-            # T_ctx_tgt; before it, (context, target), whose pose T_tgt_ctx is inverted.
-            after = offsets[:, index] > 0  # (B,)
-            ctx_rgb, ctx_disp = net_ctx[:, index], ctx_disps[index]
-            first_rgb = _per_sample(after, net_tgt, ctx_rgb)
-            second_rgb = _per_sample(after, ctx_rgb, net_tgt)
-            first_disp, second_disp = None, None
-            if ctx_disp is not None:
-                first_disp = _per_sample(after, disps[0], ctx_disp)
-                second_disp = _per_sample(after, ctx_disp, disps[0])
-            T_second_first = self.predict_pose(
-                first_rgb, second_rgb, first_disp, second_disp, generator
-            )
-            transforms.append(_per_sample(after, T_second_first, invert_transform(T_second_first)))
+        transforms = [
+            _from_ordered(after, self.predict_pose(*pair, generator))
+            for after, pair in _ordered_pairs(net_tgt, net_ctx, disps[0], ctx_disps, offsets)
+        ]
         return disps, torch.stack(transforms, dim=1), ctx_disps
+
+    def _offsets(self, offsets: torch.Tensor | None, net_ctx: torch.Tensor) -> torch.Tensor:
+        """(B, N) per-sample context offsets: ``offsets``, or ``context_offsets`` for all."""
+        if offsets is not None:
+            return offsets
+        B, N = net_ctx.shape[:2]
+        return torch.tensor(self.context_offsets, device=net_ctx.device).expand(B, N)
 
     def objective(
         self,
@@ -502,3 +568,33 @@ def _per_sample(
 ) -> torch.Tensor:
     """``if_true`` where the (B,) bool ``condition`` holds, else ``if_false`` (both (B, ...))."""
     return torch.where(condition.view(-1, *[1] * (if_true.dim() - 1)), if_true, if_false)
+
+
+def _ordered_pairs(
+    net_tgt: torch.Tensor,
+    net_ctx: torch.Tensor,
+    disp_tgt: torch.Tensor,
+    ctx_disps: list[torch.Tensor | None],
+    offsets: torch.Tensor,
+) -> list[tuple[torch.Tensor, tuple[torch.Tensor, ...]]]:
+    """For each context, (``after`` (B,) bool, the temporally ordered pose pair (first RGB,
+    second RGB, first disparity, second disparity)): (target, context) for a context after
+    the target, (context, target) before it (``offsets`` (B, N)); disparities None when
+    ``ctx_disps`` holds None (RGB-only)."""
+    pairs = []
+    for index, ctx_disp in enumerate(ctx_disps):
+        after = offsets[:, index] > 0
+        ctx_rgb = net_ctx[:, index]
+        pair = [_per_sample(after, net_tgt, ctx_rgb), _per_sample(after, ctx_rgb, net_tgt)]
+        if ctx_disp is None:
+            pair += [None, None]
+        else:
+            pair += [_per_sample(after, disp_tgt, ctx_disp), _per_sample(after, ctx_disp, disp_tgt)]
+        pairs.append((after, tuple(pair)))
+    return pairs
+
+
+def _from_ordered(after: torch.Tensor, T_second_first: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) ``T_ctx_tgt`` from an ordered pair's pose: itself for a context after the
+    target, inverted (``T_tgt_ctx``) before it."""
+    return _per_sample(after, T_second_first, invert_transform(T_second_first))

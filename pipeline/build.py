@@ -85,6 +85,7 @@ def build_sfm_model(cfg: TrainConfig) -> SfMModel:
             composition_rotation=loss.composition_rotation,
             static_view_weight=loss.static_view_weight,
             solo_tower_probability=cfg.pose_net.solo_tower_probability,
+            tower_photometric_weight=loss.tower_photometric_weight,
         ),
     )
 

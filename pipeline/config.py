@@ -96,6 +96,11 @@ class LossConfig:
     # onto itself with its depth and the motion predicted for it paired with itself, scored by
     # the photometric error without the auto-mask (the truth, the identity, scores 0); 0: off.
     static_view_weight: float = 0.0
+    # Weight of the per-tower photometric term: the photometric loss of each pose tower's own
+    # motion with the depth detached, so that each tower must make the whole warp and a wrong
+    # one cannot teach the depth net (models.sfm, SfMModel.tower_photometric_loss; two-stream,
+    # fusion mean or learned; not the paper's); 0: off.
+    tower_photometric_weight: float = 0.0
 
 
 @dataclass(**_FROZEN)
@@ -415,6 +420,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         problems.append("pose_net.solo_tower_probability must be in [0, 1]")
     elif solo > 0 and not (cfg.pose_net.two_stream and cfg.pose_net.fusion == "mean"):
         problems.append("pose_net.solo_tower_probability needs two_stream and fusion = mean")
+    towers = cfg.loss.tower_photometric_weight
+    if towers < 0:
+        problems.append("loss.tower_photometric_weight must be >= 0")
+    elif towers > 0 and not (cfg.pose_net.two_stream and cfg.pose_net.fusion != "concat"):
+        problems.append("loss.tower_photometric_weight needs two_stream and fusion mean or learned")
     if not 0.0 <= cfg.augment.retarget_probability <= 1.0:
         problems.append("augment.retarget_probability must be in [0, 1]")
     for name in ("batch_size", "epochs"):
