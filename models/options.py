@@ -16,6 +16,7 @@ from typing import NamedTuple
 from models.augment import ColorJitterSpec, NoisePatchSpec
 from models.depth_net import DispMapping
 from models.pose_net import DepthInput
+from models.sample_transforms import retargeted_offsets, reversal_permutation
 
 
 class DepthMapping(NamedTuple):
@@ -80,7 +81,7 @@ class Pressures(NamedTuple):
     predict the whole motion itself, so the one that learns more slowly is not left to answer
     a constant beside the other (docs/research-notes.md). ``tower_photometric_weight``: the
     photometric loss of each tower's own motion, with the depth detached
-    (``SfMModel.tower_photometric_loss``; two-stream, fusion "mean" or "learned").
+    (``models.pressure_terms``; two-stream, fusion "mean" or "learned").
     """
 
     reversal_probability: float = 0.0
@@ -97,3 +98,54 @@ class Pressures(NamedTuple):
     @property
     def rotation_pair_max_yaw(self) -> float:
         return math.radians(self.rotation_pair_max_deg)
+
+
+def check_options(
+    context_offsets: tuple[int, ...],
+    augmentation: Augmentation,
+    pressures: Pressures,
+    *,
+    two_stream: bool,
+    fusion: str,
+) -> None:
+    """Raise ValueError for options that ``SfMModel`` cannot train with: a probability
+    outside [0, 1], a negative weight, or a pressure that the context offsets or the pose
+    net (``two_stream``, ``fusion``) cannot serve."""
+    probabilities = {
+        "mirror_probability": augmentation.mirror_probability,
+        "reversal_probability": pressures.reversal_probability,
+        "retarget_probability": pressures.retarget_probability,
+        "solo_tower_probability": pressures.solo_tower_probability,
+    }
+    for name, value in probabilities.items():
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {value}")
+    if pressures.reversal_probability > 0:
+        reversal_permutation(context_offsets)  # raises for one-sided offsets
+    if pressures.retarget_probability > 0:
+        retargeted_offsets(context_offsets)  # raises for contexts all ahead
+    for name in ("static_pair_weight", "static_view_weight"):
+        if getattr(pressures, name) < 0:
+            raise ValueError(f"{name} must be >= 0, got {getattr(pressures, name)}")
+    offsets = context_offsets
+    in_time_order = len(offsets) == 2 and offsets[0] < offsets[1]
+    if pressures.composition_weight < 0 or (pressures.composition_weight > 0 and not in_time_order):
+        raise ValueError(
+            "composition_weight must be >= 0, and > 0 needs two context offsets in time "
+            f"order; got {pressures.composition_weight} and {offsets}"
+        )
+    if pressures.solo_tower_probability > 0 and not (two_stream and fusion == "mean"):
+        raise ValueError("solo_tower_probability needs the two-stream pose net, fusion 'mean'")
+    if pressures.tower_photometric_weight < 0 or (
+        pressures.tower_photometric_weight > 0 and not (two_stream and fusion != "concat")
+    ):
+        raise ValueError(
+            "tower_photometric_weight must be >= 0, and > 0 needs the two-stream pose net "
+            f"with per-tower predictions (fusion 'mean' or 'learned'); got "
+            f"{pressures.tower_photometric_weight}"
+        )
+    if pressures.rotation_pair_weight < 0 or not pressures.rotation_pair_max_deg > 0:
+        raise ValueError(
+            f"rotation_pair_weight must be >= 0 and rotation_pair_max_deg > 0, got "
+            f"{pressures.rotation_pair_weight} and {pressures.rotation_pair_max_deg}"
+        )

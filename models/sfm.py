@@ -11,7 +11,8 @@ Data flow (docs/method.md a.1):
    compares clean images.
 3. Every scale's disparity is upsampled to the input resolution, turned into depth, and used
    to warp the clean context images into the target view with the full-resolution K.
-4. ``models.losses.multiscale_loss``.
+4. ``models.losses.multiscale_loss``, then the terms of any frame-pair pressure that is on
+   (``models.pressure_terms``; not the paper's).
 
 Its options are grouped in ``models.options``; the defaults are the paper's model
 (``PoseInputs.detach_depth``, open in the paper, is argued there).
@@ -28,28 +29,26 @@ from torch import nn
 from models.augment import apply_noise_patches_to_pair, color_jitter
 from models.depth_net import DispNet, disp_to_inv_depth, normalize_image
 from models.geometry import (
-    invert_transform,
     mirror_pose_vec,
     pose_vec_to_transform,
-    transform_to_pose_vec,
     warp_image,
 )
 from models.losses import LossTerms, multiscale_loss
-from models.options import Augmentation, DepthMapping, ObjectiveSpec, PoseInputs, Pressures
-from models.pair_terms import (
-    composition_error,
-    rotation_pair_error,
-    static_pair_share,
-    static_view_error,
+from models.options import (
+    Augmentation,
+    DepthMapping,
+    ObjectiveSpec,
+    PoseInputs,
+    Pressures,
+    check_options,
 )
 from models.pose_net import PoseNet, depth_stream_input
+from models.pose_pairs import ctx_from_ordered, ordered_pairs
+from models.pressure_terms import PressureBatch, PressureTerms
 from models.sample_transforms import (
     mirror_samples,
     retarget_to_first_frame,
-    retargeted_offsets,
-    reversal_permutation,
     reverse_samples,
-    rotation_pairs,
     solo_tower_shares,
 )
 
@@ -64,7 +63,7 @@ class SfMOutput(NamedTuple):
     warped: torch.Tensor  # (B, N, 3, H, W) contexts warped with scale-0 depth (for logging)
 
 
-class SfMModel(nn.Module):
+class SfMModel(PressureTerms, nn.Module):
     """Owns both networks and computes the self-supervised objective.
 
     Args:
@@ -103,49 +102,10 @@ class SfMModel(nn.Module):
         self.objective_spec = objective or ObjectiveSpec()
         self.augmentation = augmentation = augmentation or Augmentation()
         self.pressures = pressures = pressures or Pressures()
-        probabilities = {
-            "mirror_probability": augmentation.mirror_probability,
-            "reversal_probability": pressures.reversal_probability,
-            "retarget_probability": pressures.retarget_probability,
-            "solo_tower_probability": pressures.solo_tower_probability,
-        }
-        for name, value in probabilities.items():
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {value}")
-        if pressures.reversal_probability > 0:
-            reversal_permutation(self.context_offsets)  # raises for one-sided offsets
-        if pressures.retarget_probability > 0:
-            retargeted_offsets(self.context_offsets)  # raises for contexts all ahead
-        for name in ("static_pair_weight", "static_view_weight"):
-            if getattr(pressures, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(pressures, name)}")
-        offsets = self.context_offsets
-        in_time_order = len(offsets) == 2 and offsets[0] < offsets[1]
-        if pressures.composition_weight < 0 or (
-            pressures.composition_weight > 0 and not in_time_order
-        ):
-            raise ValueError(
-                "composition_weight must be >= 0, and > 0 needs two context offsets in time "
-                f"order; got {pressures.composition_weight} and {offsets}"
-            )
-        if pressures.solo_tower_probability > 0 and not (
-            pose_net.two_stream and pose_net.fusion == "mean"
-        ):
-            raise ValueError("solo_tower_probability needs the two-stream pose net, fusion 'mean'")
-        if pressures.tower_photometric_weight < 0 or (
-            pressures.tower_photometric_weight > 0
-            and not (pose_net.two_stream and pose_net.fusion != "concat")
-        ):
-            raise ValueError(
-                "tower_photometric_weight must be >= 0, and > 0 needs the two-stream pose net "
-                f"with per-tower predictions (fusion 'mean' or 'learned'); got "
-                f"{pressures.tower_photometric_weight}"
-            )
-        if pressures.rotation_pair_weight < 0 or not pressures.rotation_pair_max_deg > 0:
-            raise ValueError(
-                f"rotation_pair_weight must be >= 0 and rotation_pair_max_deg > 0, got "
-                f"{pressures.rotation_pair_weight} and {pressures.rotation_pair_max_deg}"
-            )
+        check_options(
+            self.context_offsets, augmentation, pressures,
+            two_stream=pose_net.two_stream, fusion=pose_net.fusion,
+        )  # fmt: skip
 
     def inv_depth(self, disp: torch.Tensor) -> torch.Tensor:
         """Sigmoid disparity (B, 1, H, W) -> inverse depth in network units."""
@@ -319,134 +279,13 @@ class SfMModel(nn.Module):
         loss, depth, warped = self.objective(
             rgb_tgt, rgb_ctx, K, disps, T_ctx_tgt, generator, average_sources=retargeted
         )
-        if self.training and self.pressures.static_pair_weight > 0:
-            # The target paired with itself (noise patches drawn for it as for any pair): a
-            # net that reads the motion off the first image answers it like the true pairs.
-            static_vec = self._pose_vec(net_tgt, net_tgt, disps[0], disps[0], generator)
-            moving_vec = transform_to_pose_vec(T_ctx_tgt.flatten(0, 1))  # (B*N, 6)
-            static = static_pair_share(static_vec, moving_vec)
-            loss = loss._replace(
-                total=loss.total + self.pressures.static_pair_weight * static, static_pair=static
-            )
-        if self.training and self.pressures.static_view_weight > 0:
-            error = self.static_view_loss(rgb_tgt, net_tgt, disps[0], K, generator)
-            loss = loss._replace(
-                total=loss.total + self.pressures.static_view_weight * error, static_view=error
-            )
-        if self.training and self.pressures.rotation_pair_weight > 0:
-            error = self.rotation_pair_loss(net_tgt, disps[0], K, generator)
-            loss = loss._replace(
-                total=loss.total + self.pressures.rotation_pair_weight * error, rotation_pair=error
-            )
-        if self.training and self.pressures.composition_weight > 0:
-            # The contexts' own pair (c0, c1), in time order for plain, reversed and
-            # re-targeted samples alike, against its two motions through the target composed.
-            predicted = self._pose_vec(net_ctx[:, 0], net_ctx[:, 1], *ctx_disps, generator)
-            composed = T_ctx_tgt[:, 1] @ invert_transform(T_ctx_tgt[:, 0])  # T_c1_c0
-            error = composition_error(
-                predicted,
-                transform_to_pose_vec(composed),
-                include_rotation=self.pressures.composition_rotation,
-            )
-            loss = loss._replace(
-                total=loss.total + self.pressures.composition_weight * error, composition=error
-            )
-        if self.training and self.pressures.tower_photometric_weight > 0:
-            error = self.tower_photometric_loss(
-                rgb_tgt, rgb_ctx, K, (net_tgt, net_ctx), (disps[0], ctx_disps), offsets,
-                generator, retargeted,
+        if self.training:
+            batch = PressureBatch(
+                rgb_tgt, rgb_ctx, K, net_tgt, net_ctx, disps[0], ctx_disps, T_ctx_tgt,
+                self._offsets(offsets, net_ctx), retargeted, generator,
             )  # fmt: skip
-            loss = loss._replace(
-                total=loss.total + self.pressures.tower_photometric_weight * error,
-                tower_photometric=error,
-            )
+            loss = self.add_pressure_terms(loss, batch)
         return SfMOutput(loss, disps, depth, T_ctx_tgt, warped)
-
-    def tower_photometric_loss(
-        self,
-        rgb_tgt: torch.Tensor,
-        rgb_ctx: torch.Tensor,
-        K: torch.Tensor,
-        net_frames: tuple[torch.Tensor, torch.Tensor],
-        disps: tuple[torch.Tensor, list[torch.Tensor | None]],
-        offsets: torch.Tensor | None,
-        generator: torch.Generator | None,
-        average_sources: torch.Tensor | None,
-    ) -> torch.Tensor:
-        """The mean over the pose towers of the photometric loss of each tower's own motion
-        (``PoseNet.tower_predictions``), at scale 0, with the target's depth detached.
-
-        ``net_frames``: the network inputs (target (B, 3, H, W), contexts (B, N, 3, H, W));
-        ``disps``: the target's and each context's scale-0 disparity; the rest as ``forward``.
-        Under the fused loss alone both towers get the same gradient, that of their mean, and
-        once the RGB tower measures the motion the depth tower is left to answer a constant.
-        Here each tower must make the whole warp itself. The depth is detached because a
-        tower's wrong answer would otherwise teach the depth net wrong geometry.
-        """
-        net_tgt, net_ctx = net_frames
-        offsets = self._offsets(offsets, net_ctx)
-        towers: dict[str, list[torch.Tensor]] = {}
-        for after, pair in _ordered_pairs(net_tgt, net_ctx, disps[0], disps[1], offsets):
-            inputs = self._pose_inputs(*pair, generator)
-            for name, vec in self.pose_net.tower_predictions(*inputs).items():
-                towers.setdefault(name, []).append(_from_ordered(after, pose_vec_to_transform(vec)))
-        inv_depth = self.inv_depth(disps[0].detach())
-        errors = []
-        for transforms in towers.values():
-            T_ctx_tgt = torch.stack(transforms, dim=1)  # (B, N, 4, 4)
-            warped, valid = self.warp_contexts(rgb_ctx, 1.0 / inv_depth, T_ctx_tgt, K)
-            terms = multiscale_loss(
-                rgb_tgt, rgb_ctx, [warped], [inv_depth],
-                ssim_weight=self.objective_spec.ssim_weight,
-                smoothness_weight=0.0,
-                automask=self.objective_spec.automask,
-                min_over_sources=self.objective_spec.min_over_sources,
-                average_sources=average_sources, valid=[valid], generator=generator,
-            )  # fmt: skip
-            errors.append(terms.photometric)
-        return torch.stack(errors).mean()
-
-    def static_view_loss(
-        self,
-        rgb: torch.Tensor,
-        net_rgb: torch.Tensor,
-        disp: torch.Tensor,
-        K: torch.Tensor,
-        generator: torch.Generator | None,
-    ) -> torch.Tensor:
-        """``static_view_error``: the clean targets ``rgb`` (B, 3, H, W) warped onto themselves
-        with their scale-0 ``disp`` (B, 1, H, W) and the motion the pose net predicts for
-        ``net_rgb`` (its inputs) paired with itself (noise patches drawn as for any pair).
-        The depth is not detached: the term is unchanged when every step and the depth are
-        scaled together, so its gradient has no part along that free scale; on the pose net
-        alone it would pull the scale down (docs/method.md a.7)."""
-        T_static = pose_vec_to_transform(self._pose_vec(net_rgb, net_rgb, disp, disp, generator))
-        warped, valid = warp_image(
-            rgb, self.depth_from_disp(disp), T_static, K,
-            padding_mode=self.objective_spec.padding_mode,
-        )  # fmt: skip
-        return static_view_error(warped, rgb, valid, ssim_weight=self.objective_spec.ssim_weight)
-
-    def rotation_pair_loss(
-        self,
-        rgb: torch.Tensor,
-        disp: torch.Tensor,
-        K: torch.Tensor,
-        generator: torch.Generator | None,
-    ) -> torch.Tensor:
-        """``rotation_pair_error`` of the pose net on frames (B, 3, H, W) (network inputs)
-        paired with their views from the camera turned by a random yaw; ``disp``: their
-        (B, 1, H, W) scale-0 disparity, turned alike for the depth tower."""
-        pairs, disps = rotation_pairs(
-            rgb,
-            K,
-            self.pressures.rotation_pair_max_yaw,
-            extra=disp if self.pose_net.two_stream else None,
-            generator=generator,
-        )
-        first_disp, second_disp = (None, None) if disps is None else disps.unbind(dim=1)
-        predicted = self._pose_vec(pairs.first, pairs.second, first_disp, second_disp, generator)
-        return rotation_pair_error(predicted, transform_to_pose_vec(pairs.T_second_first))
 
     def network_inputs(
         self, rgb_tgt: torch.Tensor, rgb_ctx: torch.Tensor, generator: torch.Generator | None
@@ -487,8 +326,8 @@ class SfMModel(nn.Module):
             ctx_disps = list(flat.reshape(B, N, 1, H, W).unbind(dim=1))
 
         transforms = [
-            _from_ordered(after, self.predict_pose(*pair, generator))
-            for after, pair in _ordered_pairs(net_tgt, net_ctx, disps[0], ctx_disps, offsets)
+            ctx_from_ordered(after, self.predict_pose(*pair, generator))
+            for after, pair in ordered_pairs(net_tgt, net_ctx, disps[0], ctx_disps, offsets)
         ]
         return disps, torch.stack(transforms, dim=1), ctx_disps
 
@@ -561,40 +400,3 @@ class SfMModel(nn.Module):
             padding_mode=self.objective_spec.padding_mode,
         )
         return warped.reshape(B, N, C, H, W), valid.reshape(B, N, H, W)
-
-
-def _per_sample(
-    condition: torch.Tensor, if_true: torch.Tensor, if_false: torch.Tensor
-) -> torch.Tensor:
-    """``if_true`` where the (B,) bool ``condition`` holds, else ``if_false`` (both (B, ...))."""
-    return torch.where(condition.view(-1, *[1] * (if_true.dim() - 1)), if_true, if_false)
-
-
-def _ordered_pairs(
-    net_tgt: torch.Tensor,
-    net_ctx: torch.Tensor,
-    disp_tgt: torch.Tensor,
-    ctx_disps: list[torch.Tensor | None],
-    offsets: torch.Tensor,
-) -> list[tuple[torch.Tensor, tuple[torch.Tensor, ...]]]:
-    """For each context, (``after`` (B,) bool, the temporally ordered pose pair (first RGB,
-    second RGB, first disparity, second disparity)): (target, context) for a context after
-    the target, (context, target) before it (``offsets`` (B, N)); disparities None when
-    ``ctx_disps`` holds None (RGB-only)."""
-    pairs = []
-    for index, ctx_disp in enumerate(ctx_disps):
-        after = offsets[:, index] > 0
-        ctx_rgb = net_ctx[:, index]
-        pair = [_per_sample(after, net_tgt, ctx_rgb), _per_sample(after, ctx_rgb, net_tgt)]
-        if ctx_disp is None:
-            pair += [None, None]
-        else:
-            pair += [_per_sample(after, disp_tgt, ctx_disp), _per_sample(after, ctx_disp, disp_tgt)]
-        pairs.append((after, tuple(pair)))
-    return pairs
-
-
-def _from_ordered(after: torch.Tensor, T_second_first: torch.Tensor) -> torch.Tensor:
-    """(B, 4, 4) ``T_ctx_tgt`` from an ordered pair's pose: itself for a context after the
-    target, inverted (``T_tgt_ctx``) before it."""
-    return _per_sample(after, T_second_first, invert_transform(T_second_first))

@@ -98,7 +98,7 @@ class LossConfig:
     static_view_weight: float = 0.0
     # Weight of the per-tower photometric term: the photometric loss of each pose tower's own
     # motion with the depth detached, so that each tower must make the whole warp and a wrong
-    # one cannot teach the depth net (models.sfm, SfMModel.tower_photometric_loss; two-stream,
+    # one cannot teach the depth net (models.pressure_terms, tower_photometric_loss; two-stream,
     # fusion mean or learned; not the paper's); 0: off.
     tower_photometric_weight: float = 0.0
 

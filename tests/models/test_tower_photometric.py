@@ -7,6 +7,7 @@ import pytest
 import torch
 from helpers import quiet_config, tiny_batch, training_twins
 
+from models.pressure_terms import PressureBatch
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
 
@@ -40,9 +41,7 @@ def test_towers_that_answer_alike_score_the_fused_motions_scale_0_photometric_lo
     tgt, ctx, K = sample["rgb_tgt"], sample["rgb_ctx"], sample["K"]
     with torch.no_grad():
         disps, T_ctx_tgt, ctx_disps = model.predict_geometry(tgt, ctx, None)
-        term = model.tower_photometric_loss(
-            tgt, ctx, K, (tgt, ctx), (disps[0], ctx_disps), None, None, None
-        )
+        term = model.tower_photometric_loss(_batch(model, sample, disps, T_ctx_tgt, ctx_disps))
         fused, _, _ = model.objective(tgt, ctx, K, [disps[0]], T_ctx_tgt, None)
     torch.testing.assert_close(term, fused.photometric, rtol=1e-4, atol=1e-6)
 
@@ -50,15 +49,20 @@ def test_towers_that_answer_alike_score_the_fused_motions_scale_0_photometric_lo
 def test_the_terms_gradient_trains_both_towers_and_never_the_depth_net() -> None:
     model = build_sfm_model(quiet_config(TERM)).train()
     sample = tiny_batch()
-    tgt, ctx, K = sample["rgb_tgt"], sample["rgb_ctx"], sample["K"]
-    disps, _, ctx_disps = model.predict_geometry(tgt, ctx, None)
-    model.tower_photometric_loss(
-        tgt, ctx, K, (tgt, ctx), (disps[0], ctx_disps), None, None, None
-    ).backward()
+    tgt, ctx = sample["rgb_tgt"], sample["rgb_ctx"]
+    disps, T_ctx_tgt, ctx_disps = model.predict_geometry(tgt, ctx, None)
+    model.tower_photometric_loss(_batch(model, sample, disps, T_ctx_tgt, ctx_disps)).backward()
     assert all(p.grad is None or not p.grad.any() for p in model.depth_net.parameters())
     for name, layer in model.pose_net.input_layers().items():
         grads = [p.grad for p in layer.parameters()]
         assert all(g is not None and g.abs().sum() > 0 for g in grads), name
+
+
+def _batch(model, sample, disps, T_ctx_tgt, ctx_disps) -> PressureBatch:
+    """A plain (not re-targeted) batch of clean frames, as ``SfMModel.forward`` builds it."""
+    tgt, ctx, K = sample["rgb_tgt"], sample["rgb_ctx"], sample["K"]
+    offsets = torch.tensor(model.context_offsets).expand(ctx.shape[0], -1)
+    return PressureBatch(tgt, ctx, K, tgt, ctx, disps[0], ctx_disps, T_ctx_tgt, offsets, None, None)
 
 
 def test_the_term_needs_two_towers_with_their_own_predictions() -> None:
