@@ -134,8 +134,7 @@ class PressureTerms:
         b = batch
         towers: dict[str, list[torch.Tensor]] = {}
         for after, pair in ordered_pairs(b.net_tgt, b.net_ctx, b.disp, b.ctx_disps, b.offsets):
-            inputs = self._pose_inputs(*pair, b.generator)
-            for name, vec in self.pose_net.tower_predictions(*inputs).items():
+            for name, vec in self.tower_pose_vecs(*pair, b.generator).items():
                 towers.setdefault(name, []).append(
                     ctx_from_ordered(after, pose_vec_to_transform(vec))
                 )

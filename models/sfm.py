@@ -191,6 +191,25 @@ class SfMModel(PressureTerms, nn.Module):
             return None
         return disp if disp is not None else self.depth_net(rgb)[0]
 
+    @property
+    def has_tower_predictions(self) -> bool:
+        """Whether ``tower_pose_vecs`` applies: two towers, each with its own prediction."""
+        return self.pose_net.two_stream and self.pose_net.fusion != "concat"
+
+    def tower_pose_vecs(
+        self,
+        rgb_first: torch.Tensor,
+        rgb_second: torch.Tensor,
+        disp_first: torch.Tensor | None,
+        disp_second: torch.Tensor | None,
+        generator: torch.Generator | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """Each pose tower's own (B, 6) pose vector of ``T_second_first`` before the fusion
+        (``PoseNet.tower_predictions``), arguments as ``predict_pose`` (noise patches drawn
+        with ``generator`` in training)."""
+        inputs = self._pose_inputs(rgb_first, rgb_second, disp_first, disp_second, generator)
+        return self.pose_net.tower_predictions(*inputs)
+
     def _pose_vec(
         self,
         rgb_first: torch.Tensor,

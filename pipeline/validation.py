@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 import torch
 
+from models.geometry import pose_vec_to_transform
 from models.losses import min_reprojection, per_source_photometric_errors
 from models.sfm import SfMModel
 from pipeline.metrics import (
@@ -199,7 +200,10 @@ def validate(
         ``val_static_t_share`` and ``val_static_yaw_share`` (``metrics.static_pair_shares``:
         near 1 the pose net answers a frame paired with itself as it answers the true pair,
         that is, it does not look at the motion), ``val_stride2_step_ratio`` (``STRIDE2_RATIO``;
-        with GT poses ``val_stride2_step_ratio_true`` beside it); with GT depth in the
+        with GT poses ``val_stride2_step_ratio_true`` beside it) and, for a two-stream net with
+        a prediction per tower, ``val_rgb_tower_stride2_step_ratio``,
+        ``val_rgb_tower_static_t_share`` and their ``depth`` twins (``_tower_metrics``: is
+        each tower measuring the motion?); with GT depth in the
         shards also ``val_abs_rel`` and ``val_a1`` (delta < 1.25, median scaled, 1e-3..80 m,
         no Garg crop: that is a KITTI-LiDAR convention); with GT poses also ``val_ate5_mean``,
         ``val_ate5_std``, ``val_ate3_mean``, ``val_ate3_std`` (metres, SfMLearner protocol,
@@ -239,7 +243,12 @@ def validate(
                     prev, nxt = stride
                     one_steps.append(out.T_ctx_tgt[:, prev, :3, 3].norm(dim=-1).double().cpu())
                     skip_pairs.append(
-                        (batch["rgb_ctx"][:, prev].to(device), batch["rgb_ctx"][:, nxt].to(device))
+                        (
+                            batch["rgb_ctx"][:, prev].to(device),
+                            batch["rgb_tgt"].to(device),
+                            out.disps[0].detach(),
+                            batch["rgb_ctx"][:, nxt].to(device),
+                        )
                     )
                 for i in range(size):
                     if batch["depth_gt"][i] is not None:
@@ -255,7 +264,7 @@ def validate(
         # After the live-channel hooks: these pairs are not the pose net's training inputs.
         with torch.no_grad():
             static = [model.predict_static_pose(rgb, disp).double().cpu() for rgb, disp in targets]
-            two_steps = [_skip_pair_steps(model, first, second) for first, second in skip_pairs]
+            strides = [_stride_pair_predictions(model, *frames) for frames in skip_pairs]
     finally:
         model.train(was_training)
     if count == 0:
@@ -266,8 +275,9 @@ def validate(
     shares = static_pair_shares(torch.cat(static).numpy(), np.concatenate(moving))
     metrics |= {f"val_{name}": value for name, value in shares.items()}
     if one_steps:
-        two, one = torch.cat(two_steps).numpy(), torch.cat(one_steps).numpy()
-        metrics[STRIDE2_RATIO] = mean_ratio(two, one)
+        two = torch.cat([steps.pop("fused") for steps in strides]).numpy()
+        metrics[STRIDE2_RATIO] = mean_ratio(two, torch.cat(one_steps).numpy())
+        metrics |= _tower_metrics(strides)
     if true_steps:
         one, two = np.array(true_steps).T  # (2, M)
         metrics[f"{STRIDE2_RATIO}_true"] = mean_ratio(two, one)
@@ -338,10 +348,52 @@ def stride_steps(poses: np.ndarray) -> tuple[float, float]:
     )
 
 
-def _skip_pair_steps(model: SfMModel, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
-    """(B,) predicted step length from frames (B, 3, H, W) two apart, t-1 -> t+1."""
-    T = model.predict_pose(first, second, model.pose_disparity(first), model.pose_disparity(second))
-    return T[:, :3, 3].norm(dim=-1).double().cpu()
+def _stride_pair_predictions(
+    model: SfMModel,
+    prev: torch.Tensor,
+    tgt: torch.Tensor,
+    tgt_disp: torch.Tensor,
+    nxt: torch.Tensor,
+) -> dict[str, Any]:
+    """For frames (B, 3, H, W) t-1, t (with its scale-0 disparity) and t+1: ``"fused"``, the
+    (B,) predicted step length t-1 -> t+1; and where the pose net has a prediction per tower
+    (``SfMModel.tower_pose_vecs``), each tower's (B, 6) pose vectors of the pairs
+    (t-1, t), (t-1, t+1), (t, t) and (t, t+1), under its name."""
+    disp_prev, disp_next = model.pose_disparity(prev), model.pose_disparity(nxt)
+    T = model.predict_pose(prev, nxt, disp_prev, disp_next)
+    predictions: dict[str, Any] = {"fused": T[:, :3, 3].norm(dim=-1).double().cpu()}
+    if not model.has_tower_predictions:
+        return predictions
+    pairs = {
+        "one": (prev, tgt, disp_prev, tgt_disp),
+        "two": (prev, nxt, disp_prev, disp_next),
+        "static": (tgt, tgt, tgt_disp, tgt_disp),
+        "moving": (tgt, nxt, tgt_disp, disp_next),
+    }
+    for pair, frames in pairs.items():
+        for tower, vec in model.tower_pose_vecs(*frames).items():
+            predictions.setdefault(tower, {})[pair] = vec.double().cpu()
+    return predictions
+
+
+def _tower_metrics(strides: list[dict[str, Any]]) -> dict[str, float]:
+    """``val_<tower>_tower_stride2_step_ratio`` and ``val_<tower>_tower_static_t_share`` of
+    each pose tower's own answer (``_stride_pair_predictions``): a two-stream net can measure
+    the motion with one tower while the other answers a constant (stride-2 ratio 1)."""
+    metrics = {}
+    for tower in strides[0] if strides else ():
+        vectors = {
+            pair: torch.cat([steps[tower][pair] for steps in strides])
+            for pair in ("one", "two", "static", "moving")
+        }
+        one, two = (vectors[pair][:, :3].norm(dim=-1).numpy() for pair in ("one", "two"))
+        metrics[f"val_{tower}_tower_stride2_step_ratio"] = mean_ratio(two, one)
+        static, moving = (
+            pose_vec_to_transform(vectors[pair]).numpy() for pair in ("static", "moving")
+        )
+        shares = static_pair_shares(static, moving)
+        metrics[f"val_{tower}_tower_static_t_share"] = shares["static_t_share"]
+    return metrics
 
 
 def _stride_contexts(model: SfMModel) -> tuple[int, int] | None:

@@ -91,9 +91,14 @@ def make_batch(
 
 
 STATIC_KEYS = {"val_static_t_share", "val_static_yaw_share", "val_stride2_step_ratio"}
+TOWER_KEYS = {  # the cpu preset's two-stream mean: each tower's own answer
+    f"val_{tower}_tower_{name}"
+    for tower in ("rgb", "depth")
+    for name in ("stride2_step_ratio", "static_t_share")
+}
 BASE_KEYS = {
     "val_loss", "val_photometric", "val_samples", DEPTH_VARIATION, *LIVE_CHANNELS.values(),
-    *STATIC_KEYS,
+    *STATIC_KEYS, *TOWER_KEYS,
 }  # fmt: skip
 DEPTH_KEYS = {"val_abs_rel", "val_a1"}
 ATE3_KEYS = {"val_ate3_mean", "val_ate3_std", "val_ate3_straight"}
@@ -134,6 +139,30 @@ def test_static_pairs_are_each_frame_paired_with_itself(two_stream: bool) -> Non
     assert not np.allclose(expected, moving.double().numpy(), atol=1e-6)
     metrics = validate(sfm, [batch])
     assert metrics["val_static_t_share"] > 0 and metrics["val_static_yaw_share"] > 0
+
+
+def test_each_towers_own_answer_is_scored_and_a_constant_tower_reads_as_one() -> None:
+    sfm = tiny_model().eval()
+    with torch.no_grad():
+        sfm.pose_net.depth_head.weight.zero_()  # the depth tower now answers one constant
+        sfm.pose_net.depth_head.bias.copy_(torch.tensor([0.01, 0.0, -0.2, 0.0, 0.003, 0.0]))
+    batches = [make_batch(3, seed=1), make_batch(2, seed=2)]
+    metrics = validate(sfm, batches)
+    assert metrics["val_depth_tower_stride2_step_ratio"] == pytest.approx(1.0, abs=1e-9)
+    assert metrics["val_depth_tower_static_t_share"] == pytest.approx(1.0, abs=1e-9)
+    # Oracle for the RGB tower: its own steps of (t-1, t+1) over those of (t-1, t).
+    one, two = [], []
+    with torch.no_grad():
+        for batch in batches:
+            prev, tgt, nxt = batch["rgb_ctx"][:, 0], batch["rgb_tgt"], batch["rgb_ctx"][:, 1]
+            disp = {name: sfm.depth_net(x)[0] for name, x in [("p", prev), ("t", tgt), ("n", nxt)]}
+            one.append(sfm.tower_pose_vecs(prev, tgt, disp["p"], disp["t"])["rgb"][:, :3])
+            two.append(sfm.tower_pose_vecs(prev, nxt, disp["p"], disp["n"])["rgb"][:, :3])
+    expected = float(torch.cat(two).norm(dim=-1).mean() / torch.cat(one).norm(dim=-1).mean())
+    assert metrics["val_rgb_tower_stride2_step_ratio"] == pytest.approx(expected, rel=1e-5)
+    assert abs(expected - 1.0) > 1e-3  # the oracle would tell a constant apart
+    rgb_only = validate(tiny_model("pose_net.two_stream=false"), batches)
+    assert not any("_tower_" in name for name in rgb_only)
 
 
 def test_sequence_prediction_gives_the_static_pair_of_every_first_frame() -> None:
