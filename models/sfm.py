@@ -207,7 +207,7 @@ class SfMModel(PressureTerms, nn.Module):
         """Each pose tower's own (B, 6) pose vector of ``T_second_first`` before the fusion
         (``PoseNet.tower_predictions``), arguments as ``predict_pose`` (noise patches drawn
         with ``generator`` in training)."""
-        inputs = self._pose_inputs(rgb_first, rgb_second, disp_first, disp_second, generator)
+        inputs = self.pose_net_inputs(rgb_first, rgb_second, disp_first, disp_second, generator)
         return self.pose_net.tower_predictions(*inputs)
 
     def _pose_vec(
@@ -219,23 +219,24 @@ class SfMModel(PressureTerms, nn.Module):
         generator: torch.Generator | None,
     ) -> torch.Tensor:
         """(B, 6) pose-net output for one ordered pair (see ``predict_pose``)."""
-        inputs = self._pose_inputs(rgb_first, rgb_second, disp_first, disp_second, generator)
+        inputs = self.pose_net_inputs(rgb_first, rgb_second, disp_first, disp_second, generator)
         probability = self.pressures.solo_tower_probability if self.training else 0.0
         share = None
         if probability > 0:
             share = solo_tower_shares(inputs[0].shape[0], probability, generator, inputs[0].device)
         return self.pose_net(*inputs, rgb_share=share)
 
-    def _pose_inputs(
+    def pose_net_inputs(
         self,
         rgb_first: torch.Tensor,
         rgb_second: torch.Tensor,
         disp_first: torch.Tensor | None,
         disp_second: torch.Tensor | None,
-        generator: torch.Generator | None,
+        generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        """The pose net's four inputs for one ordered pair: the normalised images and the depth
-        representations, with noise patches in training."""
+        """The pose net's four inputs for one ordered pair (arguments as ``predict_pose``): the
+        normalised images and the depth representations (None for RGB-only), with noise
+        patches in training."""
         first = (rgb_first, self.depth_stream(disp_first))
         second = (rgb_second, self.depth_stream(disp_second))
         if self.training and self.augmentation.noise_patches is not None:

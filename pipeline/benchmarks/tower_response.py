@@ -26,7 +26,6 @@ import sys
 
 import torch
 
-from models.depth_net import normalize_image
 from models.geometry import transform_to_pose_vec
 from pipeline import cli
 from pipeline.benchmarks.learning_worlds import VAL_FRAMES, VAL_PATHS, VAL_SEED
@@ -49,10 +48,7 @@ def pair_vectors(model, world: World, stride: int, every: int) -> dict[str, torc
     a, b = frames[first], frames[second]
     with torch.no_grad():
         disp_a = model.depth_net(a)[0]  # (N, 1, H, W)
-        depth_a = depth_b = None
-        if model.pose_net.two_stream:
-            depth_a, depth_b = model.depth_stream(disp_a), model.depth_stream(model.depth_net(b)[0])
-        pair = (normalize_image(a), normalize_image(b), depth_a, depth_b)
+        pair = model.pose_net_inputs(a, b, model.pose_disparity(a, disp_a), model.pose_disparity(b))
         vectors = dict(model.pose_net.tower_predictions(*pair))
         vectors["fused"] = model.pose_net(*pair)
         predicted_depth = model.depth_from_disp(disp_a)[:, 0]  # (N, H, W)
