@@ -301,3 +301,17 @@ def samples_of(
         motions.append(np.linalg.inv(gt[t + 1]) @ gt[t])
         poses.append(gt[t - 1 : t + 2].copy())
     return sessions, indices, np.stack(motions), poses
+
+
+def bending_world():
+    """A probe ``World``: 12 rendered frames at 64x64 along the KITTI 07 path where it bends
+    (frames 25-36, 3.4 deg a frame), with the rendered depth and the true poses."""
+    from ingest.synthetic import make_sequence, render_sequence
+    from pipeline.benchmarks.learning_worlds import world_config
+    from pipeline.benchmarks.probe import World
+
+    sequence = make_sequence(world_config(("07",), 3, 1, 12, start=25, width=64, height=64), 0)
+    rendered = list(render_sequence(sequence))
+    return World(np.stack([f.rgb for f in rendered]), [],
+                 np.stack([f.depth for f in rendered]).astype(np.float32),
+                 sequence.path.poses, sequence.camera.K.astype(np.float32))  # fmt: skip

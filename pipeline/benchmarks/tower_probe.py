@@ -4,7 +4,7 @@ the motion between its two frames, and how soon?
     python jobs/benchmark.py tower-probe --name NAME [--steps 3000] [--set pose_net.KEY=VALUE ...]
         [--config FILE.toml] [--batch 8] [--lr 1e-3] [--train-worlds 48] [--eval-every 500]
         [--seed 1] [--threads 1] [--static-fraction 0] [--depth truth|CHECKPOINT]
-        [--strides 1,2]
+        [--strides 1,2] [--objective labels|photometric]
 
 The self-supervised probe (``python jobs/benchmark.py probe``) needs about an hour for 2000
 steps and mixes the question with the depth net's own learning. This one trains the RGB tower
@@ -28,6 +28,14 @@ made from the rendered depth (``truth``: normalised inverse depth, the sky at
 ``SKY_DEPTH_M``) or from a trained model's depth net, exactly as that model feeds its depth
 tower. Whether the tower measures the step from the true depth, and from the model's, says
 whether its input or the depth net's consistency from frame to frame is what it lacks.
+
+``--objective photometric`` replaces the labels by the training objective's photometric term
+with the **true depth**: the second frame is warped into the first with the tower's answer and
+the rendered depth of the first, and the loss is SSIM + L1 with the auto-mask, where the warp
+lands inside the image (one source, so no minimum over sources). The tower is then taught by
+what self-supervision gives it, with the depth net's errors taken out: if it still answers a
+constant, the objective cannot teach that tower at this size; if it learns, what stops it in
+training is the model's depth or the co-training.
 """
 
 from __future__ import annotations
@@ -41,7 +49,14 @@ import torch
 from torch import nn
 
 from models.depth_net import normalize_image
-from models.geometry import mirror_pose_vec, pose_vec_to_transform, transform_to_pose_vec
+from models.geometry import (
+    flip_intrinsics,
+    mirror_pose_vec,
+    pose_vec_to_transform,
+    transform_to_pose_vec,
+    warp_image,
+)
+from models.losses import multiscale_loss
 from models.pose_net import PoseNet, depth_stream_input
 from pipeline.benchmarks.objective_scan import SKY_DEPTH_M, true_depth
 from pipeline.benchmarks.probe import (
@@ -71,6 +86,7 @@ MIRROR_PROBABILITY = 0.5
 TRANSLATION_UNIT_M = 20.0
 STD_PAIRS = 4000  # training pairs drawn once for each component's standard deviation
 EVAL_BATCH = 64
+OBJECTIVES = ("labels", "photometric")
 
 
 def true_motions(world: World, first: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -143,35 +159,72 @@ class DepthTowerAlone(nn.Module):
 
 
 def draw_pair(worlds: list[World], rng: np.random.Generator, static_fraction: float = 0.0,
-              strides: tuple[int, ...] = STRIDES) -> tuple[World, int, int]:  # fmt: skip
-    """A training pair (world, t, k): frames t and t + k, the stride k drawn from ``strides``,
-    or 0 (a static pair) with probability ``static_fraction``."""
-    world = worlds[rng.integers(len(worlds))]
+              strides: tuple[int, ...] = STRIDES) -> tuple[int, int, int]:  # fmt: skip
+    """A training pair (world index, t, k): frames t and t + k of ``worlds[index]``, the
+    stride k drawn from ``strides``, or 0 (a static pair) with probability
+    ``static_fraction``."""
+    index = int(rng.integers(len(worlds)))
     k = int(rng.choice(strides))
-    t = int(rng.integers(0, len(world.frames) - k))
+    t = int(rng.integers(0, len(worlds[index].frames) - k))
     if static_fraction > 0 and rng.random() < static_fraction:
         k = 0
-    return world, t, k
+    return index, t, k
+
+
+@dataclasses.dataclass
+class PairBatch:
+    """A training batch of pairs, mirrored as drawn: the tower inputs, the true motion and,
+    for the photometric objective, the images, the first frame's true depth and intrinsics."""
+
+    first: torch.Tensor  # (B, C, H, W) tower input of the first frame
+    second: torch.Tensor  # (B, C, H, W)
+    target: torch.Tensor  # (B, 6) true T_second_first, translation in TRANSLATION_UNIT_M
+    rgb_first: torch.Tensor  # (B, 3, H, W) in [0, 1]
+    rgb_second: torch.Tensor  # (B, 3, H, W)
+    depth_first: torch.Tensor  # (B, 1, H, W) metres, the sky at SKY_DEPTH_M
+    K: torch.Tensor  # (B, 3, 3) at the images' size, flipped for mirrored pairs
+    mirrored: torch.Tensor  # (B,) bool
 
 
 def draw_pairs(worlds: list[World], batch: int, rng: np.random.Generator,
                static_fraction: float = 0.0, to_input=images,
-               strides: tuple[int, ...] = STRIDES,
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
-    """``batch`` pairs in worlds drawn per pair: first (B, C, H, W), second, target (B, 6);
-    ``to_input`` makes the network input of stacked frames (``images`` or ``depth_maps``)."""
-    firsts, seconds, targets = [], [], []
-    for _ in range(batch):
-        world, t, k = draw_pair(worlds, rng, static_fraction, strides)
-        firsts.append(world.frames[t])
-        seconds.append(world.frames[t + k])
-        targets.append(true_motions(world, np.array([t]), np.array([k]))[0])
-    first, second = to_input(np.stack(firsts)), to_input(np.stack(seconds))
-    target = torch.from_numpy(np.stack(targets))
+               strides: tuple[int, ...] = STRIDES, rgb_worlds: list[World] | None = None,
+               ) -> PairBatch:  # fmt: skip
+    """``batch`` pairs in worlds drawn per pair, each mirrored with ``MIRROR_PROBABILITY``;
+    ``to_input`` makes the network input of stacked frames (``images`` or ``depth_maps``).
+    ``rgb_worlds``: the same worlds with their images, where ``worlds`` hold depth inputs."""
+    rgb_worlds = rgb_worlds or worlds
+    picks = [draw_pair(worlds, rng, static_fraction, strides) for _ in range(batch)]
+
+    def stacked(source: list[World], offset: int) -> np.ndarray:
+        return np.stack([source[w].frames[t + offset * k] for w, t, k in picks])
+
+    first, second = to_input(stacked(worlds, 0)), to_input(stacked(worlds, 1))
+    target = torch.from_numpy(np.stack([true_motions(worlds[w], np.array([t]), np.array([k]))[0]
+                                        for w, t, k in picks]))  # fmt: skip
+    rgb_first, rgb_second = (frame_tensor(stacked(rgb_worlds, o)) for o in (0, 1))
+    depth_first = torch.cat([true_depth(rgb_worlds[w], t) for w, t, _ in picks])
+    K = torch.from_numpy(np.stack([rgb_worlds[w].K for w, _, _ in picks])).float()
     mirror = torch.from_numpy(rng.random(batch) < MIRROR_PROBABILITY)
-    first[mirror], second[mirror] = first[mirror].flip(-1), second[mirror].flip(-1)
+    for x in (first, second, rgb_first, rgb_second, depth_first):
+        x[mirror] = x[mirror].flip(-1)
     target[mirror] = mirror_pose_vec(target[mirror])
-    return first, second, target
+    K[mirror] = flip_intrinsics(K[mirror], rgb_first.shape[-1])
+    return PairBatch(first, second, target, rgb_first, rgb_second, depth_first, K, mirror)
+
+
+def photometric_loss(answer: torch.Tensor, pairs: PairBatch, ssim_weight: float,
+                     automask: bool) -> torch.Tensor:  # fmt: skip
+    """The objective's photometric term of the tower's (B, 6) ``answer`` (translation in
+    ``TRANSLATION_UNIT_M``): the second frame warped into the first with the true depth."""
+    vec = torch.cat([answer[:, :3] * TRANSLATION_UNIT_M, answer[:, 3:]], dim=1)
+    warped, valid = warp_image(pairs.rgb_second, pairs.depth_first, pose_vec_to_transform(vec),
+                               pairs.K)  # fmt: skip
+    terms = multiscale_loss(pairs.rgb_first, pairs.rgb_second[:, None], [warped[:, None]],
+                            [1.0 / pairs.depth_first], ssim_weight=ssim_weight,
+                            smoothness_weight=0.0, automask=automask, min_over_sources=True,
+                            valid=[valid[:, None]])  # fmt: skip
+    return terms.photometric
 
 
 def component_std(worlds: list[World], rng: np.random.Generator,
@@ -179,8 +232,8 @@ def component_std(worlds: list[World], rng: np.random.Generator,
     """(6,) standard deviation of each target component over ``STD_PAIRS`` training pairs."""
     rows = []
     for _ in range(STD_PAIRS):
-        world, t, k = draw_pair(worlds, rng, strides=strides)
-        rows.append(true_motions(world, np.array([t]), np.array([k]))[0])
+        w, t, k = draw_pair(worlds, rng, strides=strides)
+        rows.append(true_motions(worlds[w], np.array([t]), np.array([k]))[0])
     return torch.from_numpy(np.stack(rows).std(axis=0)).clamp(min=1e-6)
 
 
@@ -232,6 +285,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--strides", type=strides_arg, default=STRIDES,
                    help="the training pairs' strides, drawn uniformly (default: 1,2)")  # fmt: skip
+    p.add_argument("--objective", choices=OBJECTIVES, default="labels",
+                   help="labels: L1 on the true motion; photometric: the objective's "
+                   "photometric term with the true depth")  # fmt: skip
     args = p.parse_args(argv)
     if min(args.strides) < 1:
         p.error(f"--strides must be >= 1 (a static pair is --static-fraction), got {args.strides}")
@@ -245,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     pose_cfg = dataclasses.replace(cfg.pose_net, two_stream=two_stream, fusion="mean")
     cfg = dataclasses.replace(cfg, pose_net=pose_cfg)
     train, val = probe_worlds(args.train_worlds, cfg.data.width, cfg.data.height)
-    to_input = images
+    rgb_train, to_input = train, images
     if args.depth:
         try:
             train, val = (depth_worlds(w, args.depth, cfg) for w in (train, val))
@@ -264,9 +320,13 @@ def main(argv: list[str] | None = None) -> int:
               "evaluations": []}  # fmt: skip
     started, losses = time.monotonic(), []
     for step in range(1, args.steps + 1):
-        first, second, target = draw_pairs(train, args.batch, rng, args.static_fraction,
-                                           to_input, args.strides)  # fmt: skip
-        loss = ((net(first, second) - target).abs() / std).mean()
+        pairs = draw_pairs(train, args.batch, rng, args.static_fraction, to_input, args.strides,
+                           rgb_train)  # fmt: skip
+        answer = net(pairs.first, pairs.second)
+        if args.objective == "photometric":
+            loss = photometric_loss(answer, pairs, cfg.loss.ssim_weight, cfg.loss.automask)
+        else:
+            loss = ((answer - pairs.target).abs() / std).mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

@@ -6,8 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ingest.synthetic import make_sequence, render_sequence
-from pipeline.benchmarks.learning_worlds import world_config
 from pipeline.benchmarks.objective_scan import (
     STEP,
     YAW,
@@ -21,16 +19,12 @@ from pipeline.benchmarks.objective_scan import (
 from pipeline.benchmarks.probe import World
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
+from tests.helpers import bending_world
 
 
 @pytest.fixture(scope="module")
 def turning_world() -> World:
-    """12 frames at 64x64 along the KITTI 07 path where it bends (frames 25-36, 3.4 deg a frame)."""
-    sequence = make_sequence(world_config(("07",), 3, 1, 12, start=25, width=64, height=64), 0)
-    rendered = list(render_sequence(sequence))
-    return World(np.stack([f.rgb for f in rendered]), [],
-                 np.stack([f.depth for f in rendered]).astype(np.float32),
-                 sequence.path.poses, sequence.camera.K.astype(np.float32))  # fmt: skip
+    return bending_world()
 
 
 def test_the_true_depth_loss_is_lowest_at_the_true_yaw_and_step(turning_world: World) -> None:

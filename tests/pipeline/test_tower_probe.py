@@ -3,13 +3,15 @@ static share 0 and the true stride-2 ratio, a reader of the first image alone 1 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 from torch import nn
 
 from models.depth_net import INPUT_MEAN, INPUT_STD
-from models.geometry import invert_transform, pose_vec_to_transform
+from models.geometry import invert_transform, mirror_pose_vec, pose_vec_to_transform
 from models.pose_net import PoseNet
 from pipeline.benchmarks.objective_scan import SKY_DEPTH_M
 from pipeline.benchmarks.probe import World
@@ -21,9 +23,11 @@ from pipeline.benchmarks.tower_probe import (
     draw_pair,
     draw_pairs,
     evaluate,
+    photometric_loss,
     true_motions,
 )
 from pipeline.config import load_config
+from tests.helpers import bending_world
 
 FRAMES = 40
 
@@ -77,7 +81,8 @@ def test_targets_are_the_motion_from_the_first_camera_into_the_second() -> None:
 
 def test_mirrored_pairs_get_the_mirrored_motion() -> None:
     world = turning_world()
-    first, _, target = draw_pairs([world], 64, np.random.default_rng(0))
+    pairs = draw_pairs([world], 64, np.random.default_rng(0))
+    first, target = pairs.first, pairs.target
     assert first.shape == (64, 3, 16, 16) and target.shape == (64, 6)
     # The images are constant, so a flip does not show; the yaw's sign does: the world turns
     # one way only, so the other sign comes from the mirrored samples (about half of them).
@@ -123,7 +128,8 @@ def test_the_depth_tower_alone_is_the_two_stream_nets_depth_prediction() -> None
     world = turning_world()
     maps = World(np.random.default_rng(0).random((FRAMES, 16, 16, 1), dtype=np.float32), [],
                  world.depth, world.poses, world.K)  # fmt: skip
-    first, second, target = draw_pairs([maps], 8, np.random.default_rng(1), to_input=depth_maps)
+    pairs = draw_pairs([maps], 8, np.random.default_rng(1), to_input=depth_maps)
+    first, second, target = pairs.first, pairs.second, pairs.target
     assert first.shape == (8, 1, 16, 16) and target.shape == (8, 6)
     with torch.no_grad():
         rgb = torch.zeros(8, 3, 16, 16)
@@ -140,5 +146,55 @@ def test_training_pairs_take_their_strides_from_the_given_set() -> None:
     drawn = {draw_pair([world], rng, strides=(1, 3))[2] for _ in range(200)}
     assert drawn == {1, 3}
     # The targets follow: the pair k frames apart is the k-step motion (forward -k steps).
-    _, _, target = draw_pairs([world], 64, np.random.default_rng(3), strides=(4,))
+    target = draw_pairs([world], 64, np.random.default_rng(3), strides=(4,)).target
     assert (target[:, 2] < -3 * 0.5 / TRANSLATION_UNIT_M).all()
+
+
+def subset(pairs, keep: torch.Tensor):
+    """The pairs of a batch where ``keep`` (B,) bool holds."""
+    fields = {name: getattr(pairs, name)[keep] for name in pairs.__dataclass_fields__}
+    return type(pairs)(**fields)
+
+
+def test_the_photometric_objective_is_lowest_at_the_true_motion_mirrored_pairs_too() -> None:
+    pairs = draw_pairs([bending_world()], 24, np.random.default_rng(4), strides=(1,))
+    mirrored = pairs.mirrored
+    assert 0 < int(mirrored.sum()) < 24
+    loss = lambda batch, answer: float(photometric_loss(answer, batch, 0.85, True))  # noqa: E731
+    at_truth = loss(pairs, pairs.target)
+    for scale in (0.5, 2.0):
+        longer = pairs.target.clone()
+        longer[:, :3] *= scale
+        assert loss(pairs, longer) > at_truth
+    no_turn = pairs.target.clone()
+    no_turn[:, 4] = 0.0
+    assert loss(pairs, no_turn) > at_truth
+    # The mirrored pairs are scored with mirrored images, depth and intrinsics: their own
+    # (mirrored) motion fits them, the unmirrored one, turning the other way, does not.
+    flipped = subset(pairs, mirrored)
+    assert loss(flipped, flipped.target) < loss(flipped, mirror_pose_vec(flipped.target))
+    # Oracle: the mirror of a pair (images, depth, cx -> W - 1 - cx, motion) costs what the
+    # pair costs, up to resampling.
+    K = pairs.K.clone()
+    K[:, 0, 2] = 63 - K[:, 0, 2]
+    mirror = dataclasses.replace(
+        pairs, rgb_first=pairs.rgb_first.flip(-1), rgb_second=pairs.rgb_second.flip(-1),
+        depth_first=pairs.depth_first.flip(-1), K=K,
+    )  # fmt: skip
+    assert loss(mirror, mirror_pose_vec(pairs.target)) == pytest.approx(at_truth, rel=0.02)
+
+
+def test_a_mirrored_pair_has_its_images_depth_and_intrinsics_mirrored_together() -> None:
+    world = turning_world()
+    ramp = np.arange(16, dtype=np.float32)  # both grow to the right in the unmirrored frames
+    frames = np.broadcast_to((ramp * 10).astype(np.uint8)[None, None, :, None], (FRAMES, 16, 16, 3))
+    K = np.array([[10.0, 0, 3.0], [0, 10.0, 8.0], [0, 0, 1]], np.float32)  # cx off the middle
+    world = World(frames.copy(), [], np.broadcast_to(5 + ramp, (FRAMES, 16, 16)).copy(),
+                  world.poses, K)  # fmt: skip
+    pairs = draw_pairs([world], 32, np.random.default_rng(5))
+    assert 0 < int(pairs.mirrored.sum()) < 32
+    for x in (pairs.first, pairs.second, pairs.rgb_first, pairs.rgb_second, pairs.depth_first):
+        rightward = x[..., -1] > x[..., 0]  # (B, C, H)
+        assert (rightward.flatten(1).all(1) == ~pairs.mirrored).all()
+    cx = torch.where(pairs.mirrored, torch.tensor(12.0), torch.tensor(3.0))
+    torch.testing.assert_close(pairs.K[:, 0, 2], cx)
