@@ -29,6 +29,12 @@ made from the rendered depth (``truth``: normalised inverse depth, the sky at
 tower. Whether the tower measures the step from the true depth, and from the model's, says
 whether its input or the depth net's consistency from frame to frame is what it lacks.
 
+``--both-towers`` (with ``--depth``) trains the whole two-stream pose net instead, its two
+towers fused as ``pose_net.fusion`` says (mean by default), on the images and the depth
+inputs together, and scores the fused answer and each tower's own (``rgb_tower/...``,
+``depth_tower/...``): whether the depth tower still learns when the RGB tower learns beside
+it separates the co-training from the depth's quality.
+
 ``--objective photometric`` replaces the labels by the training objective's photometric term
 with the **true depth**: the second frame is warped into the first with the tower's answer and
 the rendered depth of the first, and the loss is SSIM + L1 with the auto-mask, where the warp
@@ -158,6 +164,38 @@ class DepthTowerAlone(nn.Module):
         return self.net.depth_tower_prediction(first, second)
 
 
+def combined_worlds(rgb: list[World], depth: list[World]) -> list[World]:
+    """The worlds with frames (F, H, W, 4): the network-normalised image and the depth
+    input, for ``BothTowers``."""
+    return [dataclasses.replace(d, frames=np.concatenate(
+                [images(r.frames).movedim(1, -1).numpy(), d.frames], axis=-1))
+            for r, d in zip(rgb, depth, strict=True)]  # fmt: skip
+
+
+class BothTowers(nn.Module):
+    """The two-stream pose net as a pair regressor of (B, 4, H, W) inputs (image channels,
+    then the depth input): its fused answer, or one tower's own (``tower``)."""
+
+    def __init__(self, net: PoseNet, tower: str | None = None) -> None:
+        super().__init__()
+        self.net, self.tower = net, tower
+
+    def forward(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+        parts = (first[:, :3], second[:, :3], first[:, 3:], second[:, 3:])
+        if self.tower is None:
+            return self.net(*parts)
+        return self.net.tower_predictions(*parts)[self.tower]
+
+
+def evaluate_towers(net: BothTowers, worlds: list[World]) -> dict[str, float]:
+    """``evaluate`` of the fused answer, and of each tower's as ``TOWER/metric``."""
+    metrics = evaluate(net, worlds, depth_maps)
+    for tower in ("rgb", "depth"):
+        one = evaluate(BothTowers(net.net, tower), worlds, depth_maps)
+        metrics |= {f"{tower}_tower/{key}": value for key, value in one.items()}
+    return metrics
+
+
 def draw_pair(worlds: list[World], rng: np.random.Generator, static_fraction: float = 0.0,
               strides: tuple[int, ...] = STRIDES) -> tuple[int, int, int]:  # fmt: skip
     """A training pair (world index, t, k): frames t and t + k of ``worlds[index]``, the
@@ -269,6 +307,8 @@ def evaluate(net: nn.Module, worlds: list[World], to_input=images) -> dict[str, 
 
 SHOWN = (("static_t_share", "static"), ("stride2_step_ratio", "stride2"), ("yaw_gain", "yaw gain"),
          ("yaw_corr", "yaw corr"), ("step_corr", "step corr"))  # fmt: skip
+SHOWN_TOWERS = SHOWN + tuple((f"{tower}_tower/{key}", f"{tower} {label}")
+                             for tower in ("rgb", "depth") for key, label in SHOWN[:3])  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -288,7 +328,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--objective", choices=OBJECTIVES, default="labels",
                    help="labels: L1 on the true motion; photometric: the objective's "
                    "photometric term with the true depth")  # fmt: skip
+    p.add_argument("--both-towers", action="store_true",
+                   help="with --depth: train the whole two-stream net, towers fused")  # fmt: skip
     args = p.parse_args(argv)
+    if args.both_towers and not args.depth:
+        p.error("--both-towers needs --depth truth|CHECKPOINT (the depth tower's input)")
     if min(args.strides) < 1:
         p.error(f"--strides must be >= 1 (a static pair is --static-fraction), got {args.strides}")
     if not 0.0 <= args.static_fraction < 1.0:
@@ -298,10 +342,11 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     cfg = load_config("cpu", paths=args.configs, overrides=args.overrides)
     two_stream = bool(args.depth)  # the depth tower exists only in the two-stream net
-    pose_cfg = dataclasses.replace(cfg.pose_net, two_stream=two_stream, fusion="mean")
+    fusion = cfg.pose_net.fusion if args.both_towers else "mean"
+    pose_cfg = dataclasses.replace(cfg.pose_net, two_stream=two_stream, fusion=fusion)
     cfg = dataclasses.replace(cfg, pose_net=pose_cfg)
     train, val = probe_worlds(args.train_worlds, cfg.data.width, cfg.data.height)
-    rgb_train, to_input = train, images
+    (rgb_train, rgb_val), to_input = (train, val), images
     if args.depth:
         try:
             train, val = (depth_worlds(w, args.depth, cfg) for w in (train, val))
@@ -311,8 +356,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     net: nn.Module = build_pose_net(cfg)
-    if args.depth:
+    if args.both_towers:
+        train, val = combined_worlds(rgb_train, train), combined_worlds(rgb_val, val)
+        net = BothTowers(net)
+    elif args.depth:
         net = DepthTowerAlone(net)
+    score, shown = (evaluate_towers, SHOWN_TOWERS) if args.both_towers else (
+        lambda n, worlds: evaluate(n, worlds, to_input), SHOWN)  # fmt: skip
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)  # the unused tower gets no grad
     std = component_std(train, rng, args.strides)
     pose = {k: v for k, v in to_flat_dict(cfg).items() if k.startswith("pose_net.")}
@@ -332,6 +382,6 @@ def main(argv: list[str] | None = None) -> int:
         optimizer.step()
         losses.append(float(loss.detach()))
         if step % args.eval_every == 0 or step == args.steps:
-            record_evaluation(record, evaluate(net, val, to_input), step=step, started=started,
-                              losses=losses, shown=SHOWN)  # fmt: skip
+            record_evaluation(record, score(net, val), step=step, started=started,
+                              losses=losses, shown=shown)  # fmt: skip
     return 0

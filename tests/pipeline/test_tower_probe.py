@@ -17,7 +17,9 @@ from pipeline.benchmarks.objective_scan import SKY_DEPTH_M
 from pipeline.benchmarks.probe import World
 from pipeline.benchmarks.tower_probe import (
     TRANSLATION_UNIT_M,
+    BothTowers,
     DepthTowerAlone,
+    combined_worlds,
     depth_maps,
     depth_worlds,
     draw_pair,
@@ -198,3 +200,26 @@ def test_a_mirrored_pair_has_its_images_depth_and_intrinsics_mirrored_together()
         assert (rightward.flatten(1).all(1) == ~pairs.mirrored).all()
     cx = torch.where(pairs.mirrored, torch.tensor(12.0), torch.tensor(3.0))
     torch.testing.assert_close(pairs.K[:, 0, 2], cx)
+
+
+def test_both_towers_train_on_the_images_and_the_depth_inputs_together() -> None:
+    torch.manual_seed(0)
+    net = PoseNet(two_stream=True, width_mult=0.25)
+    world = turning_world()
+    rng = np.random.default_rng(0)
+    maps = World(rng.random((FRAMES, 16, 16, 1), dtype=np.float32), [], world.depth,
+                 world.poses, world.K)  # fmt: skip
+    (both,) = combined_worlds([world], [maps])
+    assert both.frames.shape == (FRAMES, 16, 16, 4)
+    pairs = draw_pairs([both], 8, np.random.default_rng(1), to_input=depth_maps,
+                       rgb_worlds=[world])  # fmt: skip
+    with torch.no_grad():
+        fused = BothTowers(net)(pairs.first, pairs.second)
+        rgb = BothTowers(net, "rgb")(pairs.first, pairs.second)
+        depth = BothTowers(net, "depth")(pairs.first, pairs.second)
+        torch.testing.assert_close(fused, 0.5 * (rgb + depth))  # the mean fusion
+        # The depth tower sees the depth channel: the same as the depth tower alone on it.
+        alone = DepthTowerAlone(net)(pairs.first[:, 3:], pairs.second[:, 3:])
+        torch.testing.assert_close(depth, alone)
+    # The image channels are the network-normalised frames, mirrored as the loss's images.
+    torch.testing.assert_close(pairs.first[:, :3] * INPUT_STD + INPUT_MEAN, pairs.rgb_first)
