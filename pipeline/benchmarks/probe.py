@@ -309,6 +309,16 @@ def record_evaluation(record: dict, metrics: dict[str, float], *, step: int, sta
     (OUT / f"{record['name']}.json").write_text(json.dumps(record, indent=1, default=float))
 
 
+def save_probe_state(directory: str, model, optimizer: torch.optim.Optimizer, scheduler,
+                     average: WeightAverage, cfg, *, steps: int) -> None:  # fmt: skip
+    """Write a probe's last state as a training checkpoint (``--save-checkpoint``): readers
+    (``load_model``, ``tower-response``) get the weight average the probe scored, and
+    ``--continue-from`` takes up the weights, Adam's moments and the average."""
+    state = TrainState(step=steps, samples_seen=steps * cfg.optim.batch_size)
+    save_checkpoint(directory, model=model, optimizer=optimizer, scheduler=scheduler,
+                    state=state, cfg=cfg, average=average)  # fmt: skip
+
+
 def continue_from(path: str, model, optimizer: torch.optim.Optimizer, average: WeightAverage
                   ) -> None:  # fmt: skip
     """Take up a run where its checkpoint left it: the trained weights, Adam's moments and the
@@ -373,9 +383,8 @@ def main(argv: list[str] | None = None) -> int:
             record_evaluation(record, evaluate(average.model, cfg, val), step=step,
                               started=started, losses=losses, shown=SHOWN)  # fmt: skip
     if args.save_checkpoint:
-        state = TrainState(step=args.steps, samples_seen=args.steps * cfg.optim.batch_size)
-        save_checkpoint(args.save_checkpoint, model=model, optimizer=optimizer,
-                        scheduler=scheduler, state=state, cfg=cfg, average=average)  # fmt: skip
+        save_probe_state(args.save_checkpoint, model, optimizer, scheduler, average, cfg,
+                         steps=args.steps)  # fmt: skip
     if args.loss_scan:
         record["loss_scan"] = {"scales": SCAN_SCALES}
         for stride in (1, 2):

@@ -163,11 +163,8 @@ def test_a_checkpoint_without_an_average_loads_its_trained_weights(tmp_path: Pat
     assert_same_weights(average.model, model)
 
 
-def test_a_probe_continues_a_run_at_its_own_learning_rates(tmp_path: Path) -> None:
-    """benchmark probe --continue-from: the run's trained weights, Adam moments and weight
-    average, but the rates the probe was built with (its question is another rate)."""
-    from pipeline.benchmarks.probe import continue_from
-
+def trained_two_steps():
+    """cfg, model, optimizer, scheduler and weight average after two training steps."""
     torch.manual_seed(0)
     cfg, model, optimizer, scheduler = setup()
     average = WeightAverage(model, 0.9)
@@ -175,6 +172,15 @@ def test_a_probe_continues_a_run_at_its_own_learning_rates(tmp_path: Path) -> No
         train_step(model, optimizer, tiny_batch())
         scheduler.step()
         average.update(model)
+    return cfg, model, optimizer, scheduler, average
+
+
+def test_a_probe_continues_a_run_at_its_own_learning_rates(tmp_path: Path) -> None:
+    """benchmark probe --continue-from: the run's trained weights, Adam moments and weight
+    average, but the rates the probe was built with (its question is another rate)."""
+    from pipeline.benchmarks.probe import continue_from
+
+    cfg, model, optimizer, scheduler, average = trained_two_steps()
     save_checkpoint(tmp_path, model=model, optimizer=optimizer, scheduler=scheduler,
                     state=TrainState(step=2), cfg=cfg, average=average)  # fmt: skip
 
@@ -197,3 +203,26 @@ def test_a_probe_continues_a_run_at_its_own_learning_rates(tmp_path: Path) -> No
         torch.testing.assert_close(a, b)
     scheduler2 = build_scheduler(low, optimizer2, steps_per_epoch=1000)
     assert scheduler2.get_last_lr() == pytest.approx([1e-5, 2e-6])  # depth, pose: not the run's
+
+
+def test_a_probe_saves_the_state_it_scored_for_its_readers(tmp_path: Path) -> None:
+    """benchmark probe --save-checkpoint: load_model (tower-response) reads the weight average
+    the probe scored, and a probe that continues from it takes up the trained weights."""
+    from pipeline.benchmarks.probe import continue_from, save_probe_state
+    from pipeline.inference import load_model
+
+    cfg, model, optimizer, scheduler, average = trained_two_steps()
+    save_probe_state(str(tmp_path), model, optimizer, scheduler, average, cfg, steps=2)
+    loaded, loaded_cfg = load_model(str(tmp_path))
+    assert loaded_cfg == cfg
+    assert_same_weights(loaded, average.model)
+    assert any(
+        (a != b).any()
+        for a, b in zip(
+            model.state_dict().values(), average.model.state_dict().values(), strict=True
+        )
+    )
+    model2 = build_sfm_model(cfg)
+    average2 = WeightAverage(model2, 0.9)
+    continue_from(str(tmp_path), model2, build_optimizer(cfg, model2), average2)
+    assert_same_weights(model2, model)

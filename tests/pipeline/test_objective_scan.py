@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import bending_world
 
 from pipeline.benchmarks.objective_scan import (
     STEP,
@@ -19,7 +20,6 @@ from pipeline.benchmarks.objective_scan import (
 from pipeline.benchmarks.probe import World
 from pipeline.build import build_sfm_model
 from pipeline.config import load_config
-from tests.helpers import bending_world
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from helpers import bending_world
 from torch import nn
 
 from models.depth_net import INPUT_MEAN, INPUT_STD
@@ -29,7 +30,6 @@ from pipeline.benchmarks.tower_probe import (
     true_motions,
 )
 from pipeline.config import load_config
-from tests.helpers import bending_world
 
 FRAMES = 40
 
