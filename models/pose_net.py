@@ -325,16 +325,24 @@ class PoseNet(nn.Module):
             depth = self._depth_features(depth_first, depth_second)
             return _predict(self.rgb_head, torch.cat([rgb, depth], dim=1))
         towers = self.tower_predictions(rgb_first, rgb_second, depth_first, depth_second)
+        if rgb_share is None:
+            return self.fuse(towers)
+        share = rgb_share.to(towers["rgb"].dtype)[:, None]  # (B, 1)
+        return share * towers["rgb"] + (1.0 - share) * towers["depth"]
+
+    def fuse(self, towers: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The fused (B, 6) answer from the towers' own (``tower_predictions``), as
+        ``forward`` gives it: the RGB tower's alone when RGB-only, else the mean or the
+        learned weighting (not for ``fusion="concat"``, which fuses features)."""
         if "depth" not in towers:
             return towers["rgb"]
         if self.fusion == "learned":
             assert self.fusion_logits is not None
             weights = torch.softmax(self.fusion_logits, dim=0)  # (2,)
             return weights[0] * towers["rgb"] + weights[1] * towers["depth"]
-        if rgb_share is None:
-            return 0.5 * (towers["rgb"] + towers["depth"])
-        share = rgb_share.to(towers["rgb"].dtype)[:, None]  # (B, 1)
-        return share * towers["rgb"] + (1.0 - share) * towers["depth"]
+        if self.fusion != "mean":
+            raise ValueError(f"fusion {self.fusion!r} has no per-tower answers to fuse")
+        return 0.5 * (towers["rgb"] + towers["depth"])
 
     def tower_predictions(
         self,

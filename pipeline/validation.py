@@ -360,10 +360,10 @@ def _stride_pair_predictions(
     (``SfMModel.tower_pose_vecs``), each tower's (B, 6) pose vectors of the pairs
     (t-1, t), (t-1, t+1), (t, t) and (t, t+1), under its name."""
     disp_prev, disp_next = model.pose_disparity(prev), model.pose_disparity(nxt)
-    T = model.predict_pose(prev, nxt, disp_prev, disp_next)
-    predictions: dict[str, Any] = {"fused": T[:, :3, 3].norm(dim=-1).double().cpu()}
     if not model.has_tower_predictions:
-        return predictions
+        T = model.predict_pose(prev, nxt, disp_prev, disp_next)
+        return {"fused": T[:, :3, 3].norm(dim=-1).double().cpu()}
+    predictions: dict[str, Any] = {}
     pairs = {
         "one": (prev, tgt, disp_prev, tgt_disp),
         "two": (prev, nxt, disp_prev, disp_next),
@@ -371,7 +371,11 @@ def _stride_pair_predictions(
         "moving": (tgt, nxt, tgt_disp, disp_next),
     }
     for pair, frames in pairs.items():
-        for tower, vec in model.tower_pose_vecs(*frames).items():
+        towers = model.tower_pose_vecs(*frames)
+        if pair == "two":  # the fused answer from the same pass (``PoseNet.fuse``)
+            fused = model.pose_net.fuse(towers)[:, :3].norm(dim=-1)
+            predictions["fused"] = fused.double().cpu()
+        for tower, vec in towers.items():
             predictions.setdefault(tower, {})[pair] = vec.double().cpu()
     return predictions
 

@@ -145,9 +145,15 @@ def test_tower_predictions_are_what_the_fusion_combines() -> None:
         alone = rgb_only.tower_predictions(rgb_a, rgb_b)
         assert set(alone) == {"rgb"}
         torch.testing.assert_close(rgb_only(rgb_a, rgb_b), alone["rgb"])
+        # ``fuse`` of the towers' own answers is the forward pass, for every fusion with them.
+        for net, own_towers in ((mean, towers), (learned, own), (rgb_only, alone)):
+            torch.testing.assert_close(net.fuse(own_towers), net(rgb_a, rgb_b, depth_a, depth_b)
+                                       if net.two_stream else net(rgb_a, rgb_b))  # fmt: skip
     concat = PoseNet(two_stream=True, fusion="concat", width_mult=0.25)
     with pytest.raises(ValueError, match="concat"):
         concat.tower_predictions(rgb_a, rgb_b, depth_a, depth_b)
+    with pytest.raises(ValueError, match="concat"):
+        concat.fuse(towers)
 
 
 def test_pose_tower_is_eight_convolutions() -> None:
