@@ -35,6 +35,11 @@ inputs together, and scores the fused answer and each tower's own (``rgb_tower/.
 ``depth_tower/...``): whether the depth tower still learns when the RGB tower learns beside
 it separates the co-training from the depth's quality.
 
+``--tower-terms`` (with ``--both-towers``) adds each tower's own answer to the loss, scored as
+the fused one is, beside the fused answer's (the probe's twin of
+``loss.tower_photometric_weight`` at 1): whether the depth tower then learns beside the RGB
+tower asks whether that remedy of the fusion works given time and a true depth.
+
 ``--objective photometric`` replaces the labels by the training objective's photometric term
 with the **true depth**: the second frame is warped into the first with the tower's answer and
 the rendered depth of the first, and the loss is SSIM + L1 with the auto-mask, where the warp
@@ -181,10 +186,13 @@ class BothTowers(nn.Module):
         self.net, self.tower = net, tower
 
     def forward(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+        towers = self.towers(first, second)
+        return self.net.fuse(towers) if self.tower is None else towers[self.tower]
+
+    def towers(self, first: torch.Tensor, second: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Each tower's own (B, 6) answer (``PoseNet.tower_predictions``)."""
         parts = (first[:, :3], second[:, :3], first[:, 3:], second[:, 3:])
-        if self.tower is None:
-            return self.net(*parts)
-        return self.net.tower_predictions(*parts)[self.tower]
+        return self.net.tower_predictions(*parts)
 
 
 def evaluate_towers(net: BothTowers, worlds: list[World]) -> dict[str, float]:
@@ -330,7 +338,11 @@ def main(argv: list[str] | None = None) -> int:
                    "photometric term with the true depth")  # fmt: skip
     p.add_argument("--both-towers", action="store_true",
                    help="with --depth: train the whole two-stream net, towers fused")  # fmt: skip
+    p.add_argument("--tower-terms", action="store_true",
+                   help="with --both-towers: each tower's own answer in the loss too")  # fmt: skip
     args = p.parse_args(argv)
+    if args.tower_terms and not args.both_towers:
+        p.error("--tower-terms needs --both-towers")
     if args.both_towers and not args.depth:
         p.error("--both-towers needs --depth truth|CHECKPOINT (the depth tower's input)")
     if min(args.strides) < 1:
@@ -372,11 +384,17 @@ def main(argv: list[str] | None = None) -> int:
     for step in range(1, args.steps + 1):
         pairs = draw_pairs(train, args.batch, rng, args.static_fraction, to_input, args.strides,
                            rgb_train)  # fmt: skip
-        answer = net(pairs.first, pairs.second)
-        if args.objective == "photometric":
-            loss = photometric_loss(answer, pairs, cfg.loss.ssim_weight, cfg.loss.automask)
+        if args.tower_terms:
+            towers = net.towers(pairs.first, pairs.second)
+            answers = [net.net.fuse(towers), towers["rgb"], towers["depth"]]
         else:
-            loss = ((answer - pairs.target).abs() / std).mean()
+            answers = [net(pairs.first, pairs.second)]
+        if args.objective == "photometric":
+            losses_now = [photometric_loss(a, pairs, cfg.loss.ssim_weight, cfg.loss.automask)
+                          for a in answers]  # fmt: skip
+        else:
+            losses_now = [((a - pairs.target).abs() / std).mean() for a in answers]
+        loss = torch.stack(losses_now).sum()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
