@@ -4,7 +4,7 @@ the motion between its two frames, and how soon?
     python jobs/benchmark.py tower-probe --name NAME [--steps 3000] [--set pose_net.KEY=VALUE ...]
         [--config FILE.toml] [--batch 8] [--lr 1e-3] [--train-worlds 48] [--eval-every 500]
         [--seed 1] [--threads 1] [--static-fraction 0] [--depth truth|CHECKPOINT]
-        [--strides 1,2] [--objective labels|photometric]
+        [--strides 1,2] [--objective labels|photometric] [--both-towers] [--tower-terms]
 
 The self-supervised probe (``python jobs/benchmark.py probe``) needs about an hour for 2000
 steps and mixes the question with the depth net's own learning. This one trains the RGB tower
@@ -42,8 +42,9 @@ tower asks whether that remedy of the fusion works given time and a true depth.
 
 ``--objective photometric`` replaces the labels by the training objective's photometric term
 with the **true depth**: the second frame is warped into the first with the tower's answer and
-the rendered depth of the first, and the loss is SSIM + L1 with the auto-mask, where the warp
-lands inside the image (one source, so no minimum over sources). The tower is then taught by
+the rendered depth of the first, and the loss is SSIM + L1 with the auto-mask over every
+pixel, as training scores a sample (a pixel that leaves the second image samples its border;
+one source, so no minimum over sources). The tower is then taught by
 what self-supervision gives it, with the depth net's errors taken out: if it still answers a
 constant, the objective cannot teach that tower at this size; if it learns, what stops it in
 training is the model's depth or the co-training.
