@@ -265,12 +265,13 @@ def photometric_loss(answer: torch.Tensor, pairs: PairBatch, ssim_weight: float,
     """The objective's photometric term of the tower's (B, 6) ``answer`` (translation in
     ``TRANSLATION_UNIT_M``): the second frame warped into the first with the true depth."""
     vec = torch.cat([answer[:, :3] * TRANSLATION_UNIT_M, answer[:, 3:]], dim=1)
-    warped, valid = warp_image(pairs.rgb_second, pairs.depth_first, pose_vec_to_transform(vec),
-                               pairs.K)  # fmt: skip
+    # Every pixel counts, as in training for a sample whose sources are not averaged.
+    warped, _ = warp_image(pairs.rgb_second, pairs.depth_first, pose_vec_to_transform(vec),
+                           pairs.K)  # fmt: skip
     terms = multiscale_loss(pairs.rgb_first, pairs.rgb_second[:, None], [warped[:, None]],
                             [1.0 / pairs.depth_first], ssim_weight=ssim_weight,
-                            smoothness_weight=0.0, automask=automask, min_over_sources=True,
-                            valid=[valid[:, None]])  # fmt: skip
+                            smoothness_weight=0.0, automask=automask,
+                            min_over_sources=True)  # fmt: skip
     return terms.photometric
 
 
@@ -356,6 +357,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config("cpu", paths=args.configs, overrides=args.overrides)
     two_stream = bool(args.depth)  # the depth tower exists only in the two-stream net
     fusion = cfg.pose_net.fusion if args.both_towers else "mean"
+    if fusion == "concat":
+        p.error("--both-towers scores each tower's own answer: pose_net.fusion 'concat' has none")
     pose_cfg = dataclasses.replace(cfg.pose_net, two_stream=two_stream, fusion=fusion)
     cfg = dataclasses.replace(cfg, pose_net=pose_cfg)
     train, val = probe_worlds(args.train_worlds, cfg.data.width, cfg.data.height)
